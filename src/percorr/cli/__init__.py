@@ -1,0 +1,15 @@
+"""The ``percorr`` command line (typer). Each area registers its commands from its own module."""
+
+from __future__ import annotations
+
+import sys
+
+from percorr.cli._app import app, run_app
+from percorr.cli import bench as _bench  # noqa: F401  (registers commands)
+
+__all__ = ["app", "main"]
+
+
+def main() -> None:
+    """Console-script entry point."""
+    sys.exit(run_app())

@@ -1,0 +1,1 @@
+"""Experiments: scenario grid, batched runner, metrics, tables, figures, benchmarks."""
