@@ -19,4 +19,7 @@ def spawn(seed: int, n: int) -> list[np.random.Generator]:
 def child_seed(seed: int, *keys: int) -> int:
     """A deterministic 63-bit integer seed derived from ``seed`` and integer keys."""
     ss = np.random.SeedSequence([seed, *keys])
-    return int(ss.generate_state(2, dtype=np.uint32).astype(np.uint64) @ np.array([1, 1 << 32], dtype=np.uint64)) & ((1 << 63) - 1)
+    return int(
+        ss.generate_state(2, dtype=np.uint32).astype(np.uint64)
+        @ np.array([1, 1 << 32], dtype=np.uint64)
+    ) & ((1 << 63) - 1)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import sys
 
-from percorr.cli._app import app, run_app
 from percorr.cli import bench as _bench  # noqa: F401  (registers commands)
+from percorr.cli import sim as _sim  # noqa: F401
+from percorr.cli._app import app, run_app
 
 __all__ = ["app", "main"]
 

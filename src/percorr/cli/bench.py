@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import platform
 
 import typer
 
@@ -22,7 +21,9 @@ def bench(
     groups = parse_names(only) or list(bench_mod.GROUPS)
     unknown = [g for g in groups if g not in bench_mod.GROUPS]
     if unknown:
-        fail(f"unknown benchmark group(s) {', '.join(unknown)}; known: {', '.join(bench_mod.GROUPS)}")
+        fail(
+            f"unknown benchmark group(s) {', '.join(unknown)}; known: {', '.join(bench_mod.GROUPS)}"
+        )
     result: dict[str, object] = {"machine": bench_mod.machine_info()}
     for g in groups:
         if not as_json:
@@ -33,4 +34,3 @@ def bench(
     else:
         for k, v in result.items():
             typer.echo(f"{k:45s} {v}")
-    del platform

@@ -1,0 +1,126 @@
+"""One scenario driven end to end, written as a camera GIF and a top-down trajectory plot."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from percorr.control import make_batch_controller
+from percorr.experiments.evaluate import ScenarioResult, results_from_log
+from percorr.experiments.figures import draw_boxes, plot_topdown, save_gif
+from percorr.experiments.grid import grid_scenario
+from percorr.experiments.observers import make_observer
+from percorr.experiments.progress import Progress
+from percorr.experiments.runner import EpisodeLog, Observer, run_closed_loop
+from percorr.sim.camera import Frame
+from percorr.sim.world import World
+from percorr.types import FloatArray
+
+__all__ = ["EpisodeFiles", "run_episode_files"]
+
+
+@dataclass(frozen=True)
+class EpisodeFiles:
+    gif: Path
+    topdown: Path
+    result: ScenarioResult
+
+    def summary(self) -> str:
+        r = self.result
+        ttf = f"{r.time_to_finish:.2f} s" if r.finished else "-"
+        return (
+            f"{r.scenario} [{r.observer}]: {'finished' if r.finished else r.violation}, "
+            f"time to finish {ttf}, "
+            f"min gap {r.min_gap:.2f} m, max |d_L| {r.max_abs_d_L:.2f} m\n"
+            f"wrote {self.gif} and {self.topdown}"
+        )
+
+
+class _Recorder:
+    """Wraps an observer and keeps annotated frames for the GIF."""
+
+    def __init__(self, inner: Observer, every: int, scale: int = 3) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.every = every
+        self.scale = scale
+        self.images: list[Image.Image] = []
+        self._step = 0
+
+    def reset(self, batch: int) -> None:
+        self.inner.reset(batch)
+        self._step = 0
+        self.images = []
+
+    def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
+        keep = self._step % self.every == 0
+        self._step += 1
+        y, frame = self.inner.observe(world, keep or need_frame)
+        if keep:
+            if frame is None:
+                frame = world.render()
+            boxes = getattr(self.inner, "last_boxes", None)
+            conf = getattr(self.inner, "last_conf", None)
+            lanes = getattr(self.inner, "last_lanes", None)
+            labels: list[str] = []
+            if boxes is not None and conf is not None:
+                box = np.asarray(boxes)[0:1]
+                labels = [f"car {float(np.asarray(conf)[0]):.2f}"]
+            else:
+                box = np.full((1, 4), np.nan)
+            polylines = list(lanes[0]) if lanes else []
+            self.images.append(
+                draw_boxes(frame.rgb[0], box, labels, scale=self.scale, lane_points=polylines)
+            )
+        return y, frame
+
+
+def run_episode_files(
+    track: str,
+    weather: str,
+    controller: str,
+    observer: str,
+    out: Path,
+    seed: int = 0,
+    fps: float = 20.0,
+    every: int = 2,
+    progress: bool = True,
+) -> EpisodeFiles:
+    """Run the grid scenario ``track-weather-controller`` with ``observer``; write the files."""
+    scenario = grid_scenario(track, weather, controller)
+    world = World([scenario])
+    ctrl = make_batch_controller([scenario.controller])
+    rec = _Recorder(make_observer(observer), every=every)
+    total = int(np.ceil(scenario.timeout / world.dt))
+    with Progress(total, f"episode {scenario.name}", enabled=progress) as bar:
+        log: EpisodeLog = run_closed_loop(
+            world, ctrl, rec, seed=seed, on_step=lambda i, n: bar.update(i)
+        )
+    result = results_from_log([scenario], log, observer)[0]
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"{scenario.name}-{observer}"
+    gif = save_gif(rec.images, out / f"{stem}.gif", fps=fps / every)
+    trk = world.tracks[0]
+    s = np.linspace(-10.0, trk.length + 60.0, 600)
+    centre = np.stack(trk.pose_at(s), axis=-1)
+    alive = np.concatenate([[True], log.running[:, 0]])
+    ego_xy = log.ego_pose[alive, 0, :2]
+    lead_xy = log.lead_pose[alive, 0, :2]
+    events = []
+    if result.violation in ("collision", "lane_departure"):
+        events.append((float(ego_xy[-1, 0]), float(ego_xy[-1, 1]), result.violation))
+    status = "finished" if result.finished else result.violation
+    title = f"{scenario.name} with the {observer} observer: {status}"
+    topdown = plot_topdown(
+        centre,
+        trk.lane_width,
+        ego_xy,
+        lead_xy,
+        out / f"{stem}-topdown.png",
+        title=title,
+        events=events,
+    )
+    return EpisodeFiles(gif=gif, topdown=topdown, result=result)

@@ -1,0 +1,142 @@
+"""Figures and animations. Everything here reads arrays (or saved results) and writes files."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from percorr.types import FloatArray, UInt8Array
+
+__all__ = ["contact_sheet", "draw_boxes", "plot_topdown", "save_gif", "upscale"]
+
+
+def upscale(rgb: UInt8Array, factor: int) -> UInt8Array:
+    """Nearest-neighbour upscaling of an ``(H, W, 3)`` image by an integer factor."""
+    return np.repeat(np.repeat(rgb, factor, axis=0), factor, axis=1)
+
+
+def _font(size: int = 12) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
+    try:
+        return ImageFont.truetype("DejaVuSans.ttf", size)
+    except OSError:
+        return ImageFont.load_default()
+
+
+def contact_sheet(
+    images: Sequence[Sequence[UInt8Array]],
+    row_labels: Sequence[str],
+    col_labels: Sequence[str],
+    scale: int = 3,
+    pad: int = 4,
+) -> Image.Image:
+    """A grid of camera frames with row and column labels.
+
+    ``images[r][c]`` is an ``(H, W, 3) uint8`` frame; rows and columns are labelled.
+    """
+    rows, cols = len(images), len(images[0])
+    h, w = images[0][0].shape[:2]
+    h, w = h * scale, w * scale
+    left, top = 40, 22
+    sheet = Image.new("RGB", (left + cols * (w + pad), top + rows * (h + pad)), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    font = _font(14)
+    for c, label in enumerate(col_labels):
+        draw.text((left + c * (w + pad) + w // 2 - 10, 3), label, fill=(0, 0, 0), font=font)
+    for r, label in enumerate(row_labels):
+        draw.text((4, top + r * (h + pad) + h // 2 - 8), label, fill=(0, 0, 0), font=font)
+        for c in range(cols):
+            tile = Image.fromarray(upscale(images[r][c], scale))
+            sheet.paste(tile, (left + c * (w + pad), top + r * (h + pad)))
+    return sheet
+
+
+def draw_boxes(
+    rgb: UInt8Array,
+    boxes: FloatArray,
+    labels: Sequence[str] = (),
+    scale: int = 3,
+    lane_points: Sequence[FloatArray] = (),
+    colour: tuple[int, int, int] = (255, 140, 0),
+) -> Image.Image:
+    """An upscaled frame with boxes ``(N, 4)`` (u_min, v_min, u_max, v_max in source pixels),
+    text labels above them, and polylines ``(M, 2)`` (u, v) such as fitted lane boundaries."""
+    img = Image.fromarray(upscale(rgb, scale))
+    draw = ImageDraw.Draw(img)
+    font = _font(11)
+    for pts in lane_points:
+        if len(pts) >= 2:
+            draw.line(
+                [(float(u) * scale, float(v) * scale) for u, v in pts], fill=(0, 255, 255), width=2
+            )
+    for i, box in enumerate(np.atleast_2d(boxes)):
+        if not np.all(np.isfinite(box)):
+            continue
+        u0, v0, u1, v1 = (float(b) * scale for b in box)
+        draw.rectangle([u0, v0, u1, v1], outline=colour, width=2)
+        if i < len(labels):
+            draw.text((u0, max(0.0, v0 - 13)), labels[i], fill=colour, font=font)
+    return img
+
+
+def save_gif(
+    frames: Sequence[Image.Image | UInt8Array], path: str | Path, fps: float = 20.0
+) -> Path:
+    """Write an animated GIF (looping) from PIL images or ``(H, W, 3) uint8`` arrays."""
+    pil = [f if isinstance(f, Image.Image) else Image.fromarray(f) for f in frames]
+    if not pil:
+        raise ValueError("no frames to write")
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pil[0].save(
+        out,
+        save_all=True,
+        append_images=pil[1:],
+        duration=round(1000.0 / fps),
+        loop=0,
+        optimize=False,
+    )
+    return out
+
+
+def plot_topdown(
+    centre: FloatArray,
+    lane_width: float,
+    ego_xy: FloatArray,
+    lead_xy: FloatArray,
+    path: str | Path,
+    title: str = "",
+    events: Sequence[tuple[float, float, str]] = (),
+) -> Path:
+    """Top-down plot of the lane (centre ``(K, 3)`` x, y, yaw), ego and lead paths ``(T, 2)``.
+
+    ``events`` are ``(x, y, label)`` markers (e.g. where a violation happened).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 6))
+    cx, cy, cyaw = centre[:, 0], centre[:, 1], centre[:, 2]
+    nx, ny = -np.sin(cyaw), np.cos(cyaw)
+    for d, style in ((-0.5 * lane_width, "-"), (0.5 * lane_width, "--"), (1.5 * lane_width, "-")):
+        ax.plot(cx + d * nx, cy + d * ny, style, color="0.4", lw=0.8)
+    ax.plot(lead_xy[:, 0], lead_xy[:, 1], color="tab:red", lw=1.2, label="lead")
+    ax.plot(ego_xy[:, 0], ego_xy[:, 1], color="tab:blue", lw=1.2, label="ego")
+    for x, y, label in events:
+        ax.plot([x], [y], "kx", ms=8)
+        ax.annotate(label, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
