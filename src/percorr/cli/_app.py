@@ -9,6 +9,18 @@ import typer
 
 from percorr.errors import PercorrError
 
+try:  # recent typer releases carry their own copy of click
+    from typer._click import exceptions as _tc
+except ImportError:  # pragma: no cover - older typer uses click itself
+    _tc = click.exceptions  # type: ignore[no-redef,misc]
+
+_USAGE: tuple[type[Exception], ...] = (click.exceptions.UsageError, _tc.UsageError)
+_ABORT: tuple[type[BaseException], ...] = (click.exceptions.Abort, typer.Abort)
+_EXIT: tuple[type[BaseException], ...] = (click.exceptions.Exit, typer.Exit)
+_NO_ARGS: tuple[type[Exception], ...] = tuple(
+    m.NoArgsIsHelpError for m in (click.exceptions, _tc) if hasattr(m, "NoArgsIsHelpError")
+)
+
 app = typer.Typer(
     name="percorr",
     help="Runtime correction of learning-based perception with preimage perception contracts.",
@@ -32,16 +44,19 @@ def fail(message: str) -> None:
 def run_app(argv: list[str] | None = None) -> int:
     """Run the app; map :class:`PercorrError` and bad usage to one line and exit code 2."""
     try:
-        app(args=argv, standalone_mode=False)
-    except click.exceptions.UsageError as exc:
-        msg = exc.format_message().strip().splitlines()[-1]
+        rv = app(args=argv, standalone_mode=False)
+    except _NO_ARGS as exc:
+        typer.echo(exc.format_message())  # type: ignore[attr-defined]
+        return 0
+    except _USAGE as exc:
+        msg = exc.format_message().strip().splitlines()[-1]  # type: ignore[attr-defined]
         typer.echo(f"error: {msg}", err=True)
         return 2
-    except click.exceptions.Abort:
+    except _ABORT:
         typer.echo("aborted", err=True)
         return 130
-    except click.exceptions.Exit as exc:
-        return int(exc.exit_code)
+    except _EXIT as exc:
+        return int(exc.exit_code)  # type: ignore[attr-defined]
     except PercorrError as exc:
         typer.echo(f"error: {exc}", err=True)
         return 2
@@ -51,7 +66,7 @@ def run_app(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         return 130
-    return 0
+    return rv if isinstance(rv, int) else 0
 
 
 def parse_names(text: str) -> list[str]:

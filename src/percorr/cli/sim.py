@@ -9,11 +9,6 @@ import typer
 from percorr.cli._app import app, fail, parse_names
 
 
-def _demo_station(track_length: float) -> float:
-    """Where the contact sheet places the ego: inside the curve of the built-in tracks."""
-    return 0.45 * track_length
-
-
 @app.command()
 def render(
     tracks: str = typer.Option("T1,T2,T3", help="Comma-separated track names or TOML paths."),
@@ -26,45 +21,15 @@ def render(
     scale: int = typer.Option(3, min=1, max=8, help="Upscaling factor of each frame."),
 ) -> None:
     """Write a contact sheet of camera frames: one row per track, one column per weather."""
-    from percorr.experiments.figures import contact_sheet
-    from percorr.sim.scenario import Scenario
-    from percorr.sim.track import resolve_track
-    from percorr.sim.world import World
+    from percorr.experiments.reproduce import write_contact_sheet
 
     track_names, weather_names = parse_names(tracks), parse_names(weathers)
     if not track_names or not weather_names:
         fail("need at least one track and one weather")
     if not 5.0 < gap <= 150.0:
         fail(f"--gap must be in (5, 150] m, got {gap}")
-    scenarios = []
-    for t in track_names:
-        trk = resolve_track(t)
-        for w in weather_names:
-            scenarios.append(
-                Scenario(
-                    name=f"{t}-{w}",
-                    track=t,
-                    weather=w,
-                    ego_start=_demo_station(trk.length),
-                    gap=gap,
-                )
-            )
-    world = World(scenarios)
-    world.reset(seed)
-    frame = world.render()
-    nw = len(weather_names)
-    grid = [[frame.rgb[r * nw + c] for c in range(nw)] for r in range(len(track_names))]
-    sheet = contact_sheet(
-        grid,
-        [Path(t).stem for t in track_names],
-        [Path(w).stem for w in weather_names],
-        scale=scale,
-    )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(out)
-    typer.echo(
-        f"wrote {out} ({len(scenarios)} frames, {frame.rgb.shape[2]}x{frame.rgb.shape[1]} px each)"
-    )
+    write_contact_sheet(track_names, weather_names, out, gap=gap, seed=seed, scale=scale)
+    typer.echo(f"wrote {out} ({len(track_names) * len(weather_names)} frames)")
 
 
 @app.command()

@@ -1,18 +1,21 @@
-"""Benchmark: world stepping throughput (dynamics, lead, lane-frame ground truth, safety)."""
+"""Benchmarks of the world alone and of the closed loop with the perfect observer."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
+from percorr.control import make_batch_controller
 from percorr.experiments.grid import scenario_grid
+from percorr.experiments.runner import PerfectObs
 from percorr.sim.world import World
 
 
-def _median_rate(fn: object, items: int, reps: int) -> float:
-    assert callable(fn)
-    fn()  # warm-up
+def median_rate(fn: Callable[[], object], items: int, reps: int) -> float:
+    """Items per second of ``fn`` (one warm-up call, then the median over ``reps`` calls)."""
+    fn()
     rates = []
     for _ in range(reps):
         t0 = time.perf_counter()
@@ -22,15 +25,35 @@ def _median_rate(fn: object, items: int, reps: int) -> float:
 
 
 def run(quick: bool) -> dict[str, float]:
-    """``world_steps_per_s_b54``: scene-steps per second, 54 scenes stepped in lockstep."""
-    world = World(scenario_grid())
-    controls = np.tile(np.array([[0.3, 0.0, 0.0]]), (world.batch, 1))
-    n_steps = 20 if quick else 100
+    """Scene-steps per second with 54 scenes in lockstep.
 
-    def go() -> None:
+    ``world_steps_per_s_b54``: dynamics, lead, lane-frame ground truth and safety checks.
+    ``closed_loop_steps_per_s_b54_perfect``: the same plus h* and the controllers C1-C3.
+    """
+    scenarios = scenario_grid()
+    world = World(scenarios)
+    controls = np.tile(np.array([[0.3, 0.0, 0.0]]), (world.batch, 1))
+    n_steps = 20 if quick else 200
+    reps = 2 if quick else 5
+
+    def world_only() -> None:
         world.reset(0)
         for _ in range(n_steps):
             world.step(controls)
 
-    rate = _median_rate(go, n_steps * world.batch, 2 if quick else 5)
-    return {"world_steps_per_s_b54": round(rate, 1)}
+    ctrl = make_batch_controller([s.controller for s in scenarios])
+    obs = PerfectObs()
+
+    def closed_loop() -> None:
+        world.reset(0)
+        memory = ctrl.init_memory(world.batch, world.set_speed)
+        for _ in range(n_steps):
+            y, _ = obs.observe(world, False)
+            u, memory = ctrl.act(y, world.ego_speed, memory, world.dt)
+            world.step(u)
+
+    items = n_steps * world.batch
+    return {
+        "world_steps_per_s_b54": round(median_rate(world_only, items, reps), 1),
+        "closed_loop_steps_per_s_b54_perfect": round(median_rate(closed_loop, items, reps), 1),
+    }

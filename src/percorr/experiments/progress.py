@@ -18,6 +18,7 @@ class Progress:
         self._last = 0.0
         self._t0 = time.perf_counter()
         self._done = 0
+        self._tty = sys.stderr.isatty()
 
     def __enter__(self) -> Progress:
         self._t0 = time.perf_counter()
@@ -26,10 +27,12 @@ class Progress:
     def update(self, done: int, extra: str = "") -> None:
         self._done = done
         now = time.perf_counter()
-        if not self.enabled or now - self._last < 0.1:
+        # On a terminal redraw ~10 times a second; in a log, one line every ~10 seconds.
+        gap = 0.1 if self._tty else 10.0
+        if not self.enabled or now - self._last < gap:
             return
         self._last = now
-        self._print(extra)
+        self._print(extra, end="" if self._tty else "\n")
 
     def _print(self, extra: str = "", end: str = "") -> None:
         frac = min(self._done / self.total, 1.0)

@@ -1,0 +1,55 @@
+"""``percorr evaluate``: run the 54-scenario grid (or a subset, or custom scenarios)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from percorr.cli._app import app, fail, parse_names
+
+
+@app.command()
+def evaluate(
+    observer: str = typer.Option(
+        "perfect", help="perfect (h*), learned (h) or corrected (h + C_J)."
+    ),
+    out: Path = typer.Option(Path("results/evaluate"), help="Output folder for results.csv."),
+    scenarios: str = typer.Option(
+        "", help="Comma-separated grid names like T1-W3-C2 (default: all 54)."
+    ),
+    scenario_file: Path | None = typer.Option(
+        None, help="TOML file of custom [[scenario]] tables."
+    ),
+    seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
+) -> None:
+    """Run scenarios batched with one observer; print the safety table, write results.csv."""
+    from percorr.control import make_batch_controller
+    from percorr.experiments.evaluate import evaluate as run_eval
+    from percorr.experiments.evaluate import safety_table, write_results_csv
+    from percorr.experiments.grid import scenario_grid, select_scenarios
+    from percorr.experiments.observers import make_observer
+    from percorr.experiments.progress import Progress
+    from percorr.sim.scenario import load_scenarios_toml
+
+    if scenarios and scenario_file is not None:
+        fail("give either --scenarios or --scenario-file, not both")
+    if scenario_file is not None:
+        chosen = load_scenarios_toml(scenario_file)
+    elif scenarios:
+        chosen = select_scenarios(parse_names(scenarios))
+    else:
+        chosen = scenario_grid()
+    obs = make_observer(observer)
+    total = int(max(sc.timeout for sc in chosen) / 0.05)
+    with Progress(total, f"evaluate [{observer}] {len(chosen)} scenarios") as bar:
+        rows, _ = run_eval(
+            chosen,
+            obs,
+            lambda scs: make_batch_controller([s.controller for s in scs]),
+            seed=seed,
+            on_step=lambda i, n: bar.update(i, f"{n} running"),
+        )
+    path = write_results_csv(rows, out / "results.csv")
+    typer.echo(safety_table(rows))
+    typer.echo(f"wrote {path}")

@@ -1,0 +1,80 @@
+"""The main job: every experiment that percorr can run on built-in defaults, in order."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from percorr.control import make_batch_controller
+from percorr.experiments.episode import run_episode_files
+from percorr.experiments.evaluate import evaluate, safety_table, write_results_csv
+from percorr.experiments.figures import contact_sheet
+from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS, scenario_grid
+from percorr.experiments.observers import make_observer
+from percorr.experiments.progress import Progress
+from percorr.sim.scenario import Scenario
+from percorr.sim.track import resolve_track
+from percorr.sim.world import World
+
+__all__ = ["reproduce", "write_contact_sheet"]
+
+
+def write_contact_sheet(
+    tracks: list[str],
+    weathers: list[str],
+    out: Path,
+    gap: float = 25.0,
+    seed: int = 0,
+    scale: int = 3,
+) -> Path:
+    """One frame per (track, weather) with the ego inside the curve and the lead ``gap`` ahead."""
+    scenarios = []
+    for t in tracks:
+        station = 0.45 * resolve_track(t).length
+        for w in weathers:
+            scenarios.append(
+                Scenario(name=f"{t}-{w}", track=t, weather=w, ego_start=station, gap=gap)
+            )
+    world = World(scenarios)
+    world.reset(seed)
+    frame = world.render()
+    n = len(weathers)
+    grid = [[frame.rgb[r * n + c] for c in range(n)] for r in range(len(tracks))]
+    sheet = contact_sheet(
+        grid, [Path(t).stem for t in tracks], [Path(w).stem for w in weathers], scale=scale
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out)
+    return out
+
+
+def _evaluate_grid(observer: str, out: Path, seed: int) -> Iterator[str]:
+    scenarios = scenario_grid()
+    obs = make_observer(observer)
+    total = int(max(s.timeout for s in scenarios) / 0.05)
+    with Progress(total, f"evaluate [{observer}] 54 scenarios") as bar:
+        rows, _ = evaluate(
+            scenarios,
+            obs,
+            lambda scs: make_batch_controller([s.controller for s in scs]),
+            seed=seed,
+            on_step=lambda i, n: bar.update(i, f"{n} running"),
+        )
+    path = write_results_csv(rows, out / "evaluate" / observer / "results.csv")
+    yield f"== 54 scenarios with the {observer} observer"
+    yield safety_table(rows)
+    yield f"wrote {path}"
+
+
+def reproduce(out: Path, seed: int = 0, learned: bool = True) -> Iterator[str]:
+    """Run the stages and yield report lines as they finish."""
+    out.mkdir(parents=True, exist_ok=True)
+    sheet = write_contact_sheet(
+        list(GRID_TRACKS), list(GRID_WEATHERS), out / "sheet.png", seed=seed
+    )
+    yield f"wrote {sheet}"
+    ep = run_episode_files("T1", "W3", "C1", "perfect", out / "episode", seed=seed)
+    yield ep.summary()
+    yield from _evaluate_grid("perfect", out, seed)
+    if learned:
+        yield from _evaluate_grid("learned", out, seed)

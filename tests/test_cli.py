@@ -1,0 +1,86 @@
+"""The command line: clear one-line errors with exit code 2, and the commands' outputs."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from percorr.cli._app import run_app
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["render", "--tracks", "T9"], "unknown track"),
+        (["render", "--weathers", "W1,X"], "weather"),
+        (["render", "--gap", "500"], "--gap"),
+        (["render", "--scale", "99"], "--scale"),
+        (["render", "--gapp", "3"], "No such option"),
+        (["nosuch"], "No such command"),
+        (["evaluate", "--scenarios", "T1-W1-C9"], "unknown scenario"),
+        (["evaluate", "--observer", "psychic"], "unknown observer"),
+        (["episode", "--controller", "C7"], "unknown controller"),
+        (["bench", "--only", "nothing"], "unknown benchmark group"),
+    ],
+)
+def test_user_errors_are_one_line_and_exit_2(
+    argv: list[str], needle: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    code = run_app([*argv, *(["--out", str(tmp_path / "o.png")] if argv[0] == "render" else [])])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err and err[-1].startswith("error: ")
+    assert needle in err[-1]
+    assert not any("Traceback" in line for line in err)
+
+
+def test_malformed_track_toml(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[[segments]\n")
+    code = run_app(["render", "--tracks", str(bad), "--out", str(tmp_path / "s.png")])
+    assert code == 2
+    assert "bad.toml" in capsys.readouterr().err
+
+
+def test_render_writes_the_sheet(tmp_path: Path) -> None:
+    out = tmp_path / "sheet.png"
+    assert (
+        run_app(
+            [
+                "render",
+                "--tracks",
+                "T1,T3",
+                "--weathers",
+                "W1,W6",
+                "--out",
+                str(out),
+                "--scale",
+                "1",
+            ]
+        )
+        == 0
+    )
+    img = Image.open(out)
+    assert img.width > 2 * 160 and img.height > 2 * 80
+
+
+def test_evaluate_subset_writes_csv(tmp_path: Path) -> None:
+    code = run_app(["evaluate", "--scenarios", "T1-W6-C1,T3-W1-C3", "--out", str(tmp_path)])
+    assert code == 0
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert [r["scenario"] for r in rows] == ["T1-W6-C1", "T3-W1-C3"]
+    for col in ("safe", "finished", "violation", "time_to_finish", "min_gap", "max_abs_d_L"):
+        assert col in rows[0]
+
+
+def test_episode_writes_gif_and_topdown(tmp_path: Path) -> None:
+    code = run_app(
+        ["episode", "--track", "T2", "--weather", "W4", "--out", str(tmp_path), "--every", "10"]
+    )
+    assert code == 0
+    gif = Image.open(tmp_path / "T2-W4-C1-perfect.gif")
+    assert gif.n_frames > 50
+    assert (tmp_path / "T2-W4-C1-perfect-topdown.png").stat().st_size > 10_000
