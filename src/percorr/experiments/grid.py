@@ -1,8 +1,9 @@
 """The paper's evaluation grid: 3 tracks x 6 test weathers x 3 controllers = 54 scenarios.
 
 Every scenario shares one lead profile so that both longitudinal and lateral safety are
-exercised on every track: the ego starts at 16 m/s, 30 m (centre to centre) behind a lead cruising
-at 16 m/s; its set speed is 20 m/s, so it closes in and must hold a gap.
+exercised on every track: the ego starts at 16 m/s, 55 m (centre to centre, about the RSS
+minimum gap at that speed) behind a lead cruising at 16 m/s; its set speed is 20 m/s, so it
+closes in and must hold a safe gap.
 
 * t = 8 s: the lead slows to 8 m/s at 3 m/s^2, holds 3 s, then resumes 16 m/s at 1.5 m/s^2;
 * t = 20 s: the lead brakes hard, at 6.5 m/s^2, down to 2 m/s, holds 2 s, and resumes.
@@ -52,7 +53,7 @@ def grid_scenario(track: str, weather: str, controller: str, seed: int = 0) -> S
         controller=controller,
         lead=GRID_LEAD,
         ego_speed=16.0,
-        gap=30.0,
+        gap=55.0,
         set_speed=20.0,
         timeout=90.0,
         seed=seed,
