@@ -22,6 +22,7 @@ def _lazy(module: str) -> Callable[[bool], dict[str, float]]:
 
 GROUPS: dict[str, Callable[[bool], dict[str, float]]] = {
     "sim": _lazy("percorr.experiments.bench_sim"),
+    "render": _lazy("percorr.experiments.bench_render"),
 }
 
 

@@ -300,6 +300,7 @@ class World:
             lead_braking=self.lead_braking.copy(),
             weather=self.weather_batch,
             time=np.full(b, self.time),
+            ego_yaw=eyaw.copy(),
         )
 
     @property
