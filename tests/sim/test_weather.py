@@ -175,7 +175,7 @@ def test_weather_batch_roundtrip() -> None:
     for key in WEATHER_FIELDS:
         col = getattr(batch, key)
         assert col.dtype == np.float64 and col.shape == (3,)
-    np.testing.assert_array_equal(batch.fog_density, [70.0, 20.0, 0.0])
+    np.testing.assert_array_equal(batch.fog_density, [90.0, 20.0, 0.0])
     assert list(batch) == ws
     sub = batch.take([2, 0, 0])
     assert sub.names == ("x", "W1", "W1") and sub.fog_distance[0] == 3.5

@@ -23,6 +23,8 @@ def _lazy(module: str) -> Callable[[bool], dict[str, float]]:
 GROUPS: dict[str, Callable[[bool], dict[str, float]]] = {
     "sim": _lazy("percorr.experiments.bench_sim"),
     "render": _lazy("percorr.experiments.bench_render"),
+    "perception": _lazy("percorr.experiments.bench_perception"),
+    "contracts": _lazy("percorr.experiments.bench_contracts"),
 }
 
 

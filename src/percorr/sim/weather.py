@@ -133,72 +133,72 @@ def _w(name: str, **kw: float) -> Weather:
 
 
 _TEST: Final[tuple[Weather, ...]] = (
-    # Night, dense fog, heavy rain, flooded road.
+    # Night, very dense fog, torrential rain, flooded road.
     _w(
         "W1",
         cloudiness=90,
-        precipitation=90,
+        precipitation=100,
         precipitation_deposits=70,
         wind_intensity=60,
         sun_azimuth_angle=30,
         sun_altitude_angle=-40,
-        fog_density=70,
+        fog_density=90,
         fog_distance=0,
         wetness=95,
         fog_falloff=0.5,
     ),
-    # Twilight just after sunset, heavy fog and heavy rain.
+    # Twilight just after sunset, very dense fog and heavy rain.
     _w(
         "W2",
         cloudiness=85,
-        precipitation=75,
+        precipitation=85,
         precipitation_deposits=55,
         wind_intensity=45,
         sun_azimuth_angle=200,
         sun_altitude_angle=-1.5,
-        fog_density=60,
+        fog_density=80,
         fog_distance=2,
         wetness=85,
         fog_falloff=0.4,
     ),
-    # Overcast day, thick fog, strong rain.
+    # Overcast day, dense fog, heavy rain.
     _w(
         "W3",
         cloudiness=100,
-        precipitation=60,
+        precipitation=80,
         precipitation_deposits=45,
         wind_intensity=35,
         sun_azimuth_angle=120,
         sun_altitude_angle=30,
-        fog_density=50,
+        fog_density=75,
         fog_distance=0,
         wetness=75,
         fog_falloff=0.3,
     ),
-    # Night, moderate fog and rain.
+    # Night, dense fog and heavy rain.
     _w(
         "W4",
         cloudiness=60,
-        precipitation=45,
+        precipitation=75,
         precipitation_deposits=30,
         wind_intensity=25,
         sun_azimuth_angle=300,
         sun_altitude_angle=-25,
-        fog_density=35,
+        fog_density=70,
         fog_distance=3,
         wetness=65,
         fog_falloff=0.3,
     ),
-    # Dusk with the low sun ahead (glare), rain and some fog.
+    # Dusk with the low sun ahead (glare), dense fog and rain.
     _w(
         "W5",
         cloudiness=25,
-        precipitation=30,
+        precipitation=70,
         precipitation_deposits=15,
         wind_intensity=20,
         sun_azimuth_angle=5,
         sun_altitude_angle=7,
-        fog_density=20,
+        fog_density=65,
         fog_distance=5,
         wetness=50,
         fog_falloff=0.2,
