@@ -13,10 +13,12 @@ from percorr.cli._app import app
 def reproduce(
     out: Path = typer.Option(Path("results"), help="Output folder."),
     seed: int = typer.Option(0, help="Seed."),
-    learned: bool = typer.Option(True, help="Also run the 54 scenarios with learned perception h."),
+    learned: bool = typer.Option(True, help="Run the stages with learned perception h."),
+    invariant: bool = typer.Option(True, help="Recompute and check the invariant set R."),
 ) -> None:
-    """Contact sheet, demo episode, and the 54-scenario evaluation (h*, then h)."""
+    """Everything on built-in defaults: contact sheet, demo episodes, the 54 scenarios with h*,
+    the invariant set R, the accuracy report of h, and the 54 scenarios with h."""
     from percorr.experiments.reproduce import reproduce as run
 
-    for line in run(out, seed=seed, learned=learned):
+    for line in run(out, seed=seed, learned=learned, invariant=invariant):
         typer.echo(line)

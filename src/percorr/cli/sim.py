@@ -41,7 +41,8 @@ def episode(
     out: Path = typer.Option(Path("results/episode"), help="Output folder."),
     seed: int = typer.Option(0, help="Seed."),
     fps: float = typer.Option(20.0, min=1.0, max=60.0, help="GIF frame rate."),
-    every: int = typer.Option(2, min=1, max=50, help="Keep every n-th frame in the GIF."),
+    every: int = typer.Option(4, min=1, max=50, help="Keep every n-th frame in the GIF."),
+    scale: int = typer.Option(2, min=1, max=6, help="Upscaling factor of the GIF frames."),
 ) -> None:
     """Drive one scenario, write a GIF of the camera view and a top-down trajectory plot."""
     from percorr.experiments.episode import run_episode_files
@@ -57,6 +58,7 @@ def episode(
         seed=seed,
         fps=fps,
         every=every,
+        scale=scale,
         progress=True,
     )
     typer.echo(result.summary())

@@ -86,14 +86,15 @@ def run_episode_files(
     out: Path,
     seed: int = 0,
     fps: float = 20.0,
-    every: int = 2,
+    every: int = 4,
+    scale: int = 2,
     progress: bool = True,
 ) -> EpisodeFiles:
     """Run the grid scenario ``track-weather-controller`` with ``observer``; write the files."""
     scenario = grid_scenario(track, weather, controller)
     world = World([scenario])
     ctrl = make_batch_controller([scenario.controller])
-    rec = _Recorder(make_observer(observer), every=every)
+    rec = _Recorder(make_observer(observer), every=every, scale=scale)
     total = int(np.ceil(scenario.timeout / world.dt))
     with Progress(total, f"episode {scenario.name}", enabled=progress) as bar:
         log: EpisodeLog = run_closed_loop(

@@ -66,7 +66,37 @@ def _evaluate_grid(observer: str, out: Path, seed: int) -> Iterator[str]:
     yield f"wrote {path}"
 
 
-def reproduce(out: Path, seed: int = 0, learned: bool = True) -> Iterator[str]:
+def _perception_report(out: Path, seed: int) -> Iterator[str]:
+    from percorr.experiments.perception_report import write_report
+    from percorr.perception import load_perception
+    from percorr.sim.weather import TEST_WEATHERS, TRAIN_WEATHERS
+
+    rows, files = write_report(
+        load_perception(), [*TEST_WEATHERS, *TRAIN_WEATHERS], out / "perception", seed=seed
+    )
+    yield "== accuracy of h (recall within 50 m, false-positive rate, d_F / d_L / theta MAE)"
+    for r in rows:
+        if str(r["weather"]).startswith("W"):
+            yield (
+                f"{r['weather']!s:5s} recall {float(r['recall_le50']):.3f}"
+                f"  FP {float(r['fp_rate']):.3f}  d_F {float(r['dF_mae']):.2f} m"
+                f"  d_L {float(r['dL_mae']):.3f} m  theta {float(r['theta_mae_deg']):.2f} deg"
+            )
+    yield f"wrote {files[0]} and {len(files) - 2} figures"
+
+
+def _invariant_set(out: Path, seed: int) -> Iterator[str]:
+    from percorr.experiments.invariant import build_invariant_set
+
+    checks = build_invariant_set(out / "invariant", seed=seed)
+    shares = ", ".join(f"{c} {100 * r['share']:.2f}%" for c, r in checks["one_step"].items())
+    yield f"== invariant set R: next state inside R from fresh states in R: {shares}"
+    yield f"wrote {out / 'invariant' / 'invariant_set.png'}"
+
+
+def reproduce(
+    out: Path, seed: int = 0, learned: bool = True, invariant: bool = True
+) -> Iterator[str]:
     """Run the stages and yield report lines as they finish."""
     out.mkdir(parents=True, exist_ok=True)
     sheet = write_contact_sheet(
@@ -76,5 +106,10 @@ def reproduce(out: Path, seed: int = 0, learned: bool = True) -> Iterator[str]:
     ep = run_episode_files("T1", "W3", "C1", "perfect", out / "episode", seed=seed)
     yield ep.summary()
     yield from _evaluate_grid("perfect", out, seed)
+    if invariant:
+        yield from _invariant_set(out, seed)
     if learned:
+        yield from _perception_report(out, seed)
         yield from _evaluate_grid("learned", out, seed)
+        fig1 = run_episode_files("T1", "W2", "C1", "learned", out / "episode", seed=seed)
+        yield fig1.summary()
