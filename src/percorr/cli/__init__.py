@@ -7,6 +7,8 @@ import sys
 from percorr.cli import bench as _bench  # noqa: F401  (registers commands)
 from percorr.cli import contracts as _contracts  # noqa: F401
 from percorr.cli import evaluate as _evaluate  # noqa: F401
+from percorr.cli import invariant as _invariant  # noqa: F401
+from percorr.cli import perception as _perception  # noqa: F401
 from percorr.cli import reproduce as _reproduce  # noqa: F401
 from percorr.cli import sim as _sim  # noqa: F401
 from percorr.cli._app import app, run_app

@@ -119,6 +119,9 @@ def compare_ppc(
     confidence_level: float = typer.Option(0.9),
     quick: bool = typer.Option(False, help="Tiny budgets (a smoke test, not results)."),
     torchbnn: bool = typer.Option(True, help="Train the torchbnn peer side by side."),
+    save_contracts: Path | None = typer.Option(
+        None, help="Also save every fitted contract into this folder."
+    ),
 ) -> None:
     """Compare every estimator, calibrated and not, and check Theorem 1 (CSV + Markdown)."""
     from percorr.experiments.ppc_compare import run_comparison
@@ -132,6 +135,7 @@ def compare_ppc(
         confidence_level=confidence_level,
         quick=quick,
         torchbnn=torchbnn,
+        contracts_dir=save_contracts,
         log=lambda m: typer.echo(m, err=True),
     )
     for stem in ("ppc_comparison", "ppc_torchbnn", "ppc_theorem1"):

@@ -1,1 +1,69 @@
-"""contracts"""
+"""Preimage perception contracts on arrays: data set D, estimators of ``M^-1``, conformal
+calibration, the risk function ``J``, the corrector ``C_J`` and the runtime module.
+
+Independent of the simulator: a contract can be fitted on pairs logged anywhere.
+"""
+
+from percorr.contracts.conformal import (
+    ConformanceReport,
+    box_score,
+    clopper_pearson,
+    conformal_quantile,
+    conformance,
+)
+from percorr.contracts.corrector import Contract, Correction, RuntimeCorrector, correct
+from percorr.contracts.dataset import PairDataset, load_dataset
+from percorr.contracts.estimators import (
+    ESTIMATORS,
+    BNNConfig,
+    BNNEstimator,
+    CQRConfig,
+    CQREstimator,
+    DeepEnsembleConfig,
+    DeepEnsembleEstimator,
+    MCDropoutConfig,
+    MCDropoutEstimator,
+    PPCEstimator,
+    make_estimator,
+)
+from percorr.contracts.exact import BoundedErrorContract
+from percorr.contracts.invariant import BoxInvariantSet, InvariantSet
+from percorr.contracts.io import load_contract, save_contract
+from percorr.contracts.risk import PAPER_RISK_WEIGHTS, VEHICLE_LENGTH, RiskFunction
+from percorr.contracts.sets import SampleSet
+from percorr.contracts.synthetic import make_synthetic_dataset
+
+__all__ = [
+    "ESTIMATORS",
+    "PAPER_RISK_WEIGHTS",
+    "VEHICLE_LENGTH",
+    "BNNConfig",
+    "BNNEstimator",
+    "BoundedErrorContract",
+    "BoxInvariantSet",
+    "CQRConfig",
+    "CQREstimator",
+    "ConformanceReport",
+    "Contract",
+    "Correction",
+    "DeepEnsembleConfig",
+    "DeepEnsembleEstimator",
+    "InvariantSet",
+    "MCDropoutConfig",
+    "MCDropoutEstimator",
+    "PPCEstimator",
+    "PairDataset",
+    "RiskFunction",
+    "RuntimeCorrector",
+    "SampleSet",
+    "box_score",
+    "clopper_pearson",
+    "conformal_quantile",
+    "conformance",
+    "correct",
+    "load_contract",
+    "load_dataset",
+    "make_estimator",
+    "make_synthetic_dataset",
+    "save_contract",
+]

@@ -1,0 +1,122 @@
+"""Conformance of predicted sets and split conformal calibration with a joint score.
+
+Joint score of a pair ``(y, x)`` for a box ``[lo(y), hi(y)]`` with per-column scale ``s``::
+
+    score = max_j max(lo_j - x_j, x_j - hi_j) / s_j
+
+i.e. how far (in normalisation units, worst column) ``x`` lies outside the box; negative inside
+(minus the normalised distance to the nearest face). With ``n`` calibration scores and
+``k = ceil((n + 1) * confidence_level)``, the k-th smallest score ``q`` gives
+``P(score(y_test, x_test) <= q) >= confidence_level`` for exchangeable pairs, so the box moved
+outward by ``q * s`` on every side (inward if ``q < 0``: an over-wide hull is shrunk) covers the
+true state with at least that probability; with continuous scores the coverage is also at most
+``confidence_level + 1 / (n + 1)`` on average.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from percorr.contracts.sets import SampleSet
+from percorr.errors import ConfigError
+from percorr.types import FloatArray
+
+__all__ = [
+    "ConformanceReport",
+    "box_score",
+    "clopper_pearson",
+    "conformal_quantile",
+    "conformance",
+]
+
+
+def box_score(lower: FloatArray, upper: FloatArray, x: FloatArray, scale: FloatArray) -> FloatArray:
+    """``(B,)`` signed joint score of ``x (B, D)`` for boxes ``(B, D)``, scale ``(D,)``."""
+    out = np.maximum(lower - x, x - upper) / scale
+    return np.asarray(out.max(axis=-1))
+
+
+def conformal_quantile(scores: FloatArray, confidence_level: float) -> float:
+    """The split-conformal quantile: the ``ceil((n+1) * confidence_level)``-th smallest score.
+
+    Raises:
+        ConfigError: if ``confidence_level`` is not in (0, 1) or there are too few scores for it
+            (``n`` must be at least ``ceil(confidence_level / (1 - confidence_level))``).
+    """
+    if not 0.0 < confidence_level < 1.0:
+        raise ConfigError(f"confidence_level must be in (0, 1), got {confidence_level}")
+    s = np.sort(np.asarray(scores, dtype=np.float64).ravel())
+    n = s.size
+    k = math.ceil((n + 1) * confidence_level - 1e-12)
+    if k > n:
+        need = math.ceil(confidence_level / (1.0 - confidence_level) - 1e-12)
+        raise ConfigError(
+            f"{n} calibration pairs are too few for confidence_level {confidence_level} "
+            f"(need at least {need})"
+        )
+    return float(s[k - 1])
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval for a binomial proportion ``k / n``."""
+    if n <= 0 or not 0 <= k <= n:
+        raise ConfigError(f"need 0 <= k <= n and n > 0, got k={k}, n={n}")
+    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+@dataclass(frozen=True)
+class ConformanceReport:
+    """How often the true state lies in its predicted set.
+
+    Attributes:
+        n: number of pairs; k: pairs whose true state is inside the box (all columns).
+        coverage: ``k / n``; ci_low, ci_high: Clopper-Pearson 95% interval of it.
+        per_dim: ``(D,)`` coverage of each column alone.
+        mean_size: mean of :meth:`SampleSet.size` (std units).
+        mean_width: ``(D,)`` mean box side per column, state units.
+        names: column names.
+    """
+
+    n: int
+    k: int
+    coverage: float
+    ci_low: float
+    ci_high: float
+    per_dim: FloatArray
+    mean_size: float
+    mean_width: FloatArray
+    names: tuple[str, ...]
+
+    def summary(self) -> str:
+        """One line: ``coverage 0.912 [0.893, 0.929] (912/1000), mean size 0.41 std``."""
+        return (
+            f"coverage {self.coverage:.3f} [{self.ci_low:.3f}, {self.ci_high:.3f}] "
+            f"({self.k}/{self.n}), mean size {self.mean_size:.3g} std"
+        )
+
+
+def conformance(pset: SampleSet, X: FloatArray) -> ConformanceReport:
+    """Conformance of predicted sets ``pset`` (B sets) against true states ``X (B, D)``."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.shape != pset.lower.shape:
+        raise ConfigError(f"true states have shape {X.shape}, sets expect {pset.lower.shape}")
+    inside_dim = (pset.lower <= X) & (pset.upper >= X)
+    inside = inside_dim.all(axis=1)
+    n, k = int(inside.size), int(inside.sum())
+    lo, hi = clopper_pearson(k, n)
+    return ConformanceReport(
+        n=n,
+        k=k,
+        coverage=k / n,
+        ci_low=lo,
+        ci_high=hi,
+        per_dim=inside_dim.mean(axis=0),
+        mean_size=float(pset.size().mean()),
+        mean_width=pset.widths().mean(axis=0),
+        names=pset.names,
+    )
