@@ -24,12 +24,9 @@ def evaluate(
     seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
 ) -> None:
     """Run scenarios batched with one observer; print the safety table, write results.csv."""
-    from percorr.control import make_batch_controller
-    from percorr.experiments.evaluate import evaluate as run_eval
-    from percorr.experiments.evaluate import safety_table, write_results_csv
+    from percorr.experiments.evaluate import evaluate_batch, safety_table, write_results_csv
     from percorr.experiments.grid import scenario_grid, select_scenarios
     from percorr.experiments.observers import make_observer
-    from percorr.experiments.progress import Progress
     from percorr.sim.scenario import load_scenarios_toml
 
     if scenarios and scenario_file is not None:
@@ -40,16 +37,7 @@ def evaluate(
         chosen = select_scenarios(parse_names(scenarios))
     else:
         chosen = scenario_grid()
-    obs = make_observer(observer)
-    total = int(max(sc.timeout for sc in chosen) / 0.05)
-    with Progress(total, f"evaluate [{observer}] {len(chosen)} scenarios") as bar:
-        rows, _ = run_eval(
-            chosen,
-            obs,
-            lambda scs: make_batch_controller([s.controller for s in scs]),
-            seed=seed,
-            on_step=lambda i, n: bar.update(i, f"{n} running"),
-        )
+    rows = evaluate_batch(chosen, make_observer(observer), seed=seed)
     path = write_results_csv(rows, out / "results.csv")
     typer.echo(safety_table(rows))
     typer.echo(f"wrote {path}")

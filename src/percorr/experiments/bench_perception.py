@@ -2,26 +2,13 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-
-import numpy as np
 import torch
 
 from percorr.control import make_batch_controller
+from percorr.experiments.bench_sim import median_rate as _median_rate
 from percorr.experiments.grid import scenario_grid
 from percorr.perception import LearnedObserver, load_perception
 from percorr.sim.world import World
-
-
-def _median_rate(fn: Callable[[], object], items: int, reps: int) -> float:
-    fn()
-    rates = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        rates.append(items / (time.perf_counter() - t0))
-    return float(np.median(rates))
 
 
 def run(quick: bool) -> dict[str, float]:

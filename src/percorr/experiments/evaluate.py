@@ -18,6 +18,7 @@ __all__ = [
     "RESULT_COLUMNS",
     "ScenarioResult",
     "evaluate",
+    "evaluate_batch",
     "read_results_csv",
     "results_from_log",
     "safety_table",
@@ -151,3 +152,23 @@ def safety_table(rows: Sequence[ScenarioResult]) -> str:
     n_safe = sum(r.safe and r.finished for r in rows)
     lines.append(f"safe and finished: {n_safe}/{len(rows)}")
     return "\n".join(lines)
+
+
+def evaluate_batch(
+    scenarios: Sequence[Scenario], observer: Observer, seed: int = 0, progress: bool = True
+) -> list[ScenarioResult]:
+    """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar."""
+    from percorr.control import make_batch_controller
+    from percorr.experiments.progress import Progress
+
+    total = int(max(s.timeout for s in scenarios) / 0.05)
+    label = f"evaluate [{observer.name}] {len(scenarios)} scenarios"
+    with Progress(total, label, enabled=progress) as bar:
+        rows, _ = evaluate(
+            scenarios,
+            observer,
+            lambda scs: make_batch_controller([s.controller for s in scs]),
+            seed=seed,
+            on_step=lambda i, n: bar.update(i, f"{n} running"),
+        )
+    return rows

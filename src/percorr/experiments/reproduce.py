@@ -5,13 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from percorr.control import make_batch_controller
 from percorr.experiments.episode import run_episode_files
-from percorr.experiments.evaluate import evaluate, safety_table, write_results_csv
+from percorr.experiments.evaluate import evaluate_batch, safety_table, write_results_csv
 from percorr.experiments.figures import contact_sheet
 from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS, scenario_grid
 from percorr.experiments.observers import make_observer
-from percorr.experiments.progress import Progress
 from percorr.sim.scenario import Scenario
 from percorr.sim.track import resolve_track
 from percorr.sim.world import World
@@ -49,17 +47,7 @@ def write_contact_sheet(
 
 
 def _evaluate_grid(observer: str, out: Path, seed: int) -> Iterator[str]:
-    scenarios = scenario_grid()
-    obs = make_observer(observer)
-    total = int(max(s.timeout for s in scenarios) / 0.05)
-    with Progress(total, f"evaluate [{observer}] 54 scenarios") as bar:
-        rows, _ = evaluate(
-            scenarios,
-            obs,
-            lambda scs: make_batch_controller([s.controller for s in scs]),
-            seed=seed,
-            on_step=lambda i, n: bar.update(i, f"{n} running"),
-        )
+    rows = evaluate_batch(scenario_grid(), make_observer(observer), seed=seed)
     path = write_results_csv(rows, out / "evaluate" / observer / "results.csv")
     yield f"== 54 scenarios with the {observer} observer"
     yield safety_table(rows)
