@@ -34,6 +34,7 @@ import torch
 from percorr.contracts import (
     BNNEstimator,
     BoxInvariantSet,
+    ConformanceReport,
     PPCEstimator,
     RuntimeCorrector,
     SampleSet,
@@ -59,6 +60,33 @@ __all__ = [
 ]
 
 STATE_COLUMNS = ("theta", "d_L", "d_F")
+
+
+def _row(
+    name: str,
+    calibrated: bool,
+    rep: ConformanceReport,
+    nll: float,
+    train_s: float,
+    p50: float,
+    p99: float,
+) -> dict[str, object]:
+    """One row of the comparison table."""
+    return {
+        "estimator": name,
+        "calibrated": calibrated,
+        "coverage": round(rep.coverage, 4),
+        "ci_low": round(rep.ci_low, 4),
+        "ci_high": round(rep.ci_high, 4),
+        "mean_set_size_std": round(rep.mean_size, 4),
+        "width_theta_rad": round(float(rep.mean_width[0]), 4),
+        "width_d_L_m": round(float(rep.mean_width[1]), 4),
+        "width_d_F_m": round(float(rep.mean_width[2]), 3),
+        "nll": round(nll, 3),
+        "train_s": round(train_s, 1),
+        "latency_p50_ms": round(p50, 3),
+        "latency_p99_ms": round(p99, 3),
+    }
 
 
 def acc_invariant_box() -> BoxInvariantSet:
@@ -321,23 +349,7 @@ def _estimator_rows(
         corr = RuntimeCorrector(est, acc_invariant_box(), calibrated=calibrated)
         with _one_thread():
             p50, p99 = correction_latency(corr, test.Y, ctx, repeats)
-        rows.append(
-            {
-                "estimator": name,
-                "calibrated": calibrated,
-                "coverage": round(rep.coverage, 4),
-                "ci_low": round(rep.ci_low, 4),
-                "ci_high": round(rep.ci_high, 4),
-                "mean_set_size_std": round(rep.mean_size, 4),
-                "width_theta_rad": round(float(rep.mean_width[0]), 4),
-                "width_d_L_m": round(float(rep.mean_width[1]), 4),
-                "width_d_F_m": round(float(rep.mean_width[2]), 3),
-                "nll": round(nll, 3),
-                "train_s": round(est.fit_seconds, 1),
-                "latency_p50_ms": round(p50, 3),
-                "latency_p99_ms": round(p99, 3),
-            }
-        )
+        rows.append(_row(name, calibrated, rep, nll, est.fit_seconds, p50, p99))
     return rows
 
 
@@ -461,21 +473,15 @@ def run_comparison(
                     RuntimeCorrector(peer, acc_invariant_box()), te.Y, ctx, max(repeats // 10, 50)
                 )
             rows.append(
-                {
-                    "estimator": "bnn (torchbnn, N passes)",
-                    "calibrated": calibrated,
-                    "coverage": round(rep.coverage, 4),
-                    "ci_low": round(rep.ci_low, 4),
-                    "ci_high": round(rep.ci_high, 4),
-                    "mean_set_size_std": round(rep.mean_size, 4),
-                    "width_theta_rad": round(float(rep.mean_width[0]), 4),
-                    "width_d_L_m": round(float(rep.mean_width[1]), 4),
-                    "width_d_F_m": round(float(rep.mean_width[2]), 3),
-                    "nll": round(peer_nll, 3),
-                    "train_s": round(peer.fit_seconds, 1),
-                    "latency_p50_ms": round(p50, 3),
-                    "latency_p99_ms": round(p99, 3),
-                }
+                _row(
+                    "bnn (torchbnn, N passes)",
+                    calibrated,
+                    rep,
+                    peer_nll,
+                    peer.fit_seconds,
+                    p50,
+                    p99,
+                )
             )
         ours_nll = next(r["nll"] for r in rows if r["estimator"] == "bnn (paper)")
         tb_rows = [
