@@ -84,3 +84,13 @@ def test_episode_writes_gif_and_topdown(tmp_path: Path) -> None:
     gif = Image.open(tmp_path / "T2-W4-C1-perfect.gif")
     assert gif.n_frames > 50
     assert (tmp_path / "T2-W4-C1-perfect-topdown.png").stat().st_size > 10_000
+
+
+def test_render_learned_overlays_perception(tmp_path: Path) -> None:
+    plain, learned = tmp_path / "a.png", tmp_path / "b.png"
+    base = ["render", "--tracks", "T3", "--weathers", "W6", "--scale", "2"]
+    assert run_app([*base, "--out", str(plain)]) == 0
+    assert run_app([*base, "--out", str(learned), "--learned"]) == 0
+    a, b = Image.open(plain), Image.open(learned)
+    assert a.size == b.size
+    assert a.tobytes() != b.tobytes()  # the box and the fitted lanes are drawn

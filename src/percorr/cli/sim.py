@@ -19,6 +19,9 @@ def render(
     gap: float = typer.Option(25.0, help="Centre-to-centre distance to the lead [m]."),
     seed: int = typer.Option(0, help="Seed of the stochastic weather effects."),
     scale: int = typer.Option(3, min=1, max=8, help="Upscaling factor of each frame."),
+    learned: bool = typer.Option(
+        False, "--learned", help="Overlay what h detects: lead box, confidence, fitted lanes."
+    ),
 ) -> None:
     """Write a contact sheet of camera frames: one row per track, one column per weather."""
     from percorr.experiments.reproduce import write_contact_sheet
@@ -28,7 +31,9 @@ def render(
         fail("need at least one track and one weather")
     if not 5.0 < gap <= 150.0:
         fail(f"--gap must be in (5, 150] m, got {gap}")
-    write_contact_sheet(track_names, weather_names, out, gap=gap, seed=seed, scale=scale)
+    write_contact_sheet(
+        track_names, weather_names, out, gap=gap, seed=seed, scale=scale, learned=learned
+    )
     typer.echo(f"wrote {out} ({len(track_names) * len(weather_names)} frames)")
 
 

@@ -5,9 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
+
 from percorr.experiments.episode import run_episode_files
 from percorr.experiments.evaluate import evaluate_batch, safety_table, write_results_csv
-from percorr.experiments.figures import contact_sheet
+from percorr.experiments.figures import contact_sheet, draw_boxes
 from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS, scenario_grid
 from percorr.experiments.observers import make_observer
 from percorr.sim.scenario import Scenario
@@ -24,8 +26,13 @@ def write_contact_sheet(
     gap: float = 25.0,
     seed: int = 0,
     scale: int = 3,
+    learned: bool = False,
 ) -> Path:
-    """One frame per (track, weather) with the ego inside the curve and the lead ``gap`` ahead."""
+    """One frame per (track, weather) with the ego inside the curve and the lead ``gap`` ahead.
+
+    With ``learned``, each frame shows what h makes of it: the detected box with its confidence
+    and the fitted lane boundaries (the paper's Figure 1).
+    """
     scenarios = []
     for t in tracks:
         station = 0.45 * resolve_track(t).length
@@ -35,9 +42,34 @@ def write_contact_sheet(
             )
     world = World(scenarios)
     world.reset(seed)
-    frame = world.render()
+    if learned:
+        from percorr.perception import LearnedObserver, load_perception
+
+        obs = LearnedObserver(load_perception())
+        obs.reset(world.batch)
+        _, frame = obs.observe(world, True)
+        assert frame is not None
+        boxes = obs.last_boxes
+        conf = obs.last_conf
+        lanes = obs.last_lanes
+        tiles = [
+            np.asarray(
+                draw_boxes(
+                    frame.rgb[i],
+                    boxes[i : i + 1],
+                    [f"car {conf[i]:.2f}"],
+                    scale=scale,
+                    lane_points=lanes[i],
+                )
+            )
+            for i in range(world.batch)
+        ]
+        scale = 1
+    else:
+        frame = world.render()
+        tiles = list(frame.rgb)
     n = len(weathers)
-    grid = [[frame.rgb[r * n + c] for c in range(n)] for r in range(len(tracks))]
+    grid = [[tiles[r * n + c] for c in range(n)] for r in range(len(tracks))]
     sheet = contact_sheet(
         grid, [Path(t).stem for t in tracks], [Path(w).stem for w in weathers], scale=scale
     )
@@ -98,6 +130,14 @@ def reproduce(
         yield from _invariant_set(out, seed)
     if learned:
         yield from _perception_report(out, seed)
+        sheet_h = write_contact_sheet(
+            list(GRID_TRACKS),
+            list(GRID_WEATHERS),
+            out / "sheet_learned.png",
+            seed=seed,
+            learned=True,
+        )
+        yield f"wrote {sheet_h}"
         yield from _evaluate_grid("learned", out, seed)
         fig1 = run_episode_files("T1", "W2", "C1", "learned", out / "episode", seed=seed)
         yield fig1.summary()
