@@ -11,9 +11,7 @@ from percorr.cli._app import app, fail, parse_names
 
 @app.command()
 def evaluate(
-    observer: str = typer.Option(
-        "perfect", help="perfect (h*), learned (h) or corrected (h + C_J)."
-    ),
+    observer: str = typer.Option("perfect", help="perfect (h*) or learned (h)."),
     out: Path = typer.Option(Path("results/evaluate"), help="Output folder for results.csv."),
     scenarios: str = typer.Option(
         "", help="Comma-separated grid names like T1-W3-C2 (default: all 54)."

@@ -52,8 +52,6 @@ def episode(
     """Drive one scenario, write a GIF of the camera view and a top-down trajectory plot."""
     from percorr.experiments.episode import run_episode_files
 
-    if observer not in ("perfect", "learned", "corrected"):
-        fail(f"unknown observer {observer!r}; known: perfect, learned, corrected")
     result = run_episode_files(
         track=track,
         weather=weather,

@@ -1,4 +1,4 @@
-"""Observer factory by name: ``perfect`` (h*), ``learned`` (h), ``corrected`` (h + correction)."""
+"""Observer factory by name: ``perfect`` (h*) and ``learned`` (h)."""
 
 from __future__ import annotations
 
