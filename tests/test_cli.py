@@ -94,3 +94,19 @@ def test_render_learned_overlays_perception(tmp_path: Path) -> None:
     a, b = Image.open(plain), Image.open(learned)
     assert a.size == b.size
     assert a.tobytes() != b.tobytes()  # the box and the fitted lanes are drawn
+
+
+def test_evaluate_custom_scenario_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    spec = tmp_path / "mine.toml"
+    spec.write_text(
+        '[[scenario]]\nname = "stop-ahead"\ntrack = "T3"\nweather = "W6"\ncontroller = "C2"\n'
+        "gap = 60.0\nego_speed = 18.0\n"
+        "[scenario.lead]\ncruise_speed = 15.0\n"
+        "events = [{start_time = 3.0, target_speed = 0.0, decel = 7.0, hold = 4.0}]\n"
+    )
+    assert run_app(["evaluate", "--scenario-file", str(spec), "--out", str(tmp_path)]) == 0
+    (row,) = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert row["scenario"] == "stop-ahead" and row["controller"] == "C2"
+    assert row["violation"] == "none" and row["safe"] == "True"
+    assert 4.79 < float(row["min_gap"]) < 30.0  # it really had to brake for a stopped lead
+    assert "safe and finished: 1/1" in capsys.readouterr().out
