@@ -27,6 +27,7 @@ from percorr.contracts.estimators import (
     make_estimator,
 )
 from percorr.contracts.exact import BoundedErrorContract
+from percorr.contracts.grid_invariant import GridInvariantSet, load_invariant_set
 from percorr.contracts.invariant import BoxInvariantSet, InvariantSet
 from percorr.contracts.io import load_contract, save_contract
 from percorr.contracts.risk import PAPER_RISK_WEIGHTS, VEHICLE_LENGTH, RiskFunction
@@ -48,6 +49,7 @@ __all__ = [
     "Correction",
     "DeepEnsembleConfig",
     "DeepEnsembleEstimator",
+    "GridInvariantSet",
     "InvariantSet",
     "MCDropoutConfig",
     "MCDropoutEstimator",
@@ -63,6 +65,7 @@ __all__ = [
     "correct",
     "load_contract",
     "load_dataset",
+    "load_invariant_set",
     "make_estimator",
     "make_synthetic_dataset",
     "save_contract",
