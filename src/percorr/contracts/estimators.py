@@ -152,6 +152,12 @@ class CQRConfig:
 
 
 _FAST = {"hidden": (32, 32), "epochs": 30, "batch_size": 64}
+# Presets of the baseline estimators: "paper" trains them with the BNN preset's budget.
+_BASELINE_PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "paper": {"epochs": 3000, "lr": 0.01},
+    "fast": dict(_FAST),
+}
 
 
 def _norm(a: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -467,11 +473,7 @@ class MCDropoutEstimator(PPCEstimator):
 
     kind = "mc_dropout"
     config_cls = MCDropoutConfig
-    presets: ClassVar[dict[str, dict[str, Any]]] = {
-        "default": {},
-        "paper": {"epochs": 3000, "lr": 0.01},
-        "fast": dict(_FAST),
-    }
+    presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
 
     def _sizes(self) -> list[int]:
         return [len(self.y_names), *self.config.hidden, len(self.x_names)]
@@ -526,11 +528,7 @@ class DeepEnsembleEstimator(PPCEstimator):
 
     kind = "ensemble"
     config_cls = DeepEnsembleConfig
-    presets: ClassVar[dict[str, dict[str, Any]]] = {
-        "default": {},
-        "paper": {"epochs": 3000, "lr": 0.01},
-        "fast": dict(_FAST),
-    }
+    presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
 
     def _sizes(self) -> list[int]:
         return [len(self.y_names), *self.config.hidden, 2 * len(self.x_names)]
@@ -602,11 +600,7 @@ class CQREstimator(PPCEstimator):
 
     kind = "cqr"
     config_cls = CQRConfig
-    presets: ClassVar[dict[str, dict[str, Any]]] = {
-        "default": {},
-        "paper": {"epochs": 3000, "lr": 0.01},
-        "fast": dict(_FAST),
-    }
+    presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
 
     def _sizes(self) -> list[int]:
         return [len(self.y_names), *self.config.hidden, 2 * len(self.x_names)]
