@@ -4,22 +4,22 @@ from __future__ import annotations
 
 import sys
 
-import click
 import typer
 
 from percorr.errors import PercorrError
 
-try:  # recent typer releases carry their own copy of click
-    from typer._click import exceptions as _tc
-except ImportError:  # pragma: no cover - older typer uses click itself
-    _tc = click.exceptions  # type: ignore[no-redef,misc]
 
-_USAGE: tuple[type[Exception], ...] = (click.exceptions.UsageError, _tc.UsageError)
-_ABORT: tuple[type[BaseException], ...] = (click.exceptions.Abort, typer.Abort)
-_EXIT: tuple[type[BaseException], ...] = (click.exceptions.Exit, typer.Exit)
-_NO_ARGS: tuple[type[Exception], ...] = tuple(
-    m.NoArgsIsHelpError for m in (click.exceptions, _tc) if hasattr(m, "NoArgsIsHelpError")
-)
+def _click_class(name: str) -> type[Exception]:
+    """A click exception class found through typer's own API (typer >= 0.26 vendors click)."""
+    for cls in typer.BadParameter.__mro__:
+        if cls.__name__ == name:
+            return cls
+    raise ImportError(f"typer.BadParameter does not derive from a click {name}")  # pragma: no cover
+
+
+_USAGE: tuple[type[Exception], ...] = (_click_class("UsageError"),)
+_ABORT: tuple[type[BaseException], ...] = (typer.Abort,)
+_EXIT: tuple[type[BaseException], ...] = (typer.Exit,)
 
 app = typer.Typer(
     name="percorr",
@@ -45,10 +45,10 @@ def run_app(argv: list[str] | None = None) -> int:
     """Run the app; map :class:`PercorrError` and bad usage to one line and exit code 2."""
     try:
         rv = app(args=argv, standalone_mode=False)
-    except _NO_ARGS as exc:
-        typer.echo(exc.format_message())  # type: ignore[attr-defined]
-        return 0
     except _USAGE as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare ``percorr``: the help text
+            typer.echo(exc.format_message())  # type: ignore[attr-defined]
+            return 0
         msg = exc.format_message().strip().splitlines()[-1]  # type: ignore[attr-defined]
         typer.echo(f"error: {msg}", err=True)
         return 2
