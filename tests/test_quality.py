@@ -1,9 +1,10 @@
-"""Lint, format and type checks run as part of the test suite (one test command for everything)."""
+"""Lint, format, type, dependency and layer checks, run as part of the test suite."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,3 +27,20 @@ def test_ruff_format() -> None:
 def test_mypy() -> None:
     res = _run(sys.executable, "-m", "mypy")
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_deptry_declared_dependencies_match_imports() -> None:
+    """Imported but undeclared, declared but unused, transitive only, or a dev extra in src/."""
+    res = _run(sys.executable, "-m", "deptry", "src")
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_import_linter_layer_contracts() -> None:
+    """The layer rules in pyproject.toml's [tool.importlinter] (see DESIGN.md)."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    names = [c["name"] for c in config["tool"]["importlinter"]["contracts"]]
+    lint_imports = Path(sys.executable).with_name("lint-imports")
+    res = _run(str(lint_imports), "--no-cache")
+    assert res.returncode == 0, res.stdout + res.stderr
+    for name in names:  # every configured contract was checked and kept
+        assert f"{name} KEPT" in res.stdout, res.stdout
