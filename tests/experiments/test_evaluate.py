@@ -30,3 +30,20 @@ def test_all_54_scenarios_are_safe_with_the_perfect_observer() -> None:
     curved = [r.max_abs_d_L for r in rows if r.track in ("T1", "T2")]
     assert min(curved) > 0.05
     assert np.all(log.x[..., 6] > 4.79)
+
+
+def test_the_grid_ends_with_free_driving_so_times_measure_the_ego() -> None:
+    scenarios = [s for s in scenario_grid() if s.weather == "W6"]
+    rows, log = evaluate(
+        scenarios, PerfectObs(), lambda scs: make_batch_controller([s.controller for s in scs])
+    )
+    assert all(r.finished for r in rows)
+    last = log.x[-1]
+    # the lead has pulled away (h* reports no lead beyond 100 m) and the ego cruises at 20 m/s
+    assert np.all(last[:, 6] > 100.0)
+    assert np.all(np.abs(last[:, 2] - 20.0) < 0.5)
+    times = {r.scenario: r.time_to_finish for r in rows}
+    # time to finish now depends on the ego's own path: curved tracks differ from the straight,
+    # and the three lateral controllers differ from each other on a curve
+    assert times["T1-W6-C1"] != times["T3-W6-C1"]
+    assert len({times[f"T1-W6-{c}"] for c in ("C1", "C2", "C3")}) == 3

@@ -91,9 +91,19 @@ def test_lane_departure_and_timeout() -> None:
 def test_finish_line() -> None:
     sc = Scenario(name="a", track="T3", ego_start=440.0, gap=100.0, ego_speed=20.0)
     w = World([sc])
-    _coast(w, steps=20)
+    stations = [w.x[0, P_E]]
+    for _ in range(20):
+        if w.all_done:
+            break
+        w.step(np.zeros((1, 3)))
+        stations.append(w.x[0, P_E])
     assert w.outcome[0] == FINISHED
     assert w.end_time[0] == pytest.approx(0.5, abs=0.051)
+    # the crossing is interpolated within the last step, not rounded to it
+    s0, s1 = stations[-2], stations[-1]
+    t1 = (len(stations) - 1) * 0.05
+    assert s0 < 450.0 <= s1
+    assert w.end_time[0] == pytest.approx(t1 - 0.05 * (s1 - 450.0) / (s1 - s0), abs=1e-12)
 
 
 def test_unsafe_kind_precedence_and_boundaries() -> None:

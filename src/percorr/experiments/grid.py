@@ -1,15 +1,20 @@
 """The paper's evaluation grid: 3 tracks x 6 test weathers x 3 controllers = 54 scenarios.
 
-Every scenario shares one lead profile so that both longitudinal and lateral safety are
-exercised on every track: the ego starts at 16 m/s, 55 m (centre to centre, about the RSS
-minimum gap at that speed) behind a lead cruising at 16 m/s; its set speed is 20 m/s, so it
-closes in and must hold a safe gap.
+Every scenario shares one lead profile, so that both longitudinal and lateral safety are
+exercised on every track and the run ends with free driving: the ego starts at 16 m/s, 55 m
+(centre to centre, about the RSS minimum gap at that speed) behind a lead at 16 m/s; its set
+speed is 20 m/s.
 
-* t = 8 s: the lead slows to 8 m/s at 3 m/s^2, holds 3 s, then resumes 16 m/s at 1.5 m/s^2;
-* t = 20 s: the lead brakes hard, at 6.5 m/s^2, down to 2 m/s, holds 2 s, and resumes.
+* t = 0-3 s: the lead holds 16 m/s;
+* t = 3 s: it slows to 8 m/s at 3 m/s^2, holds 2 s, then speeds up at 3 m/s^2;
+* t = 9 s: it brakes hard, at 6.5 m/s^2, down to 2 m/s, holds 1 s;
+* then it accelerates at 3 m/s^2 to 28 m/s, above the ego's set speed, and pulls away: from
+  about t = 23 s to the finish (the last ~200 m) the ego drives free at its set speed, so its
+  time to finish depends on its own driving, not on the lead's.
 
-The ego drives from station 0 to the track's end; the time limit is 90 s.
-Names read ``T1-W3-C2`` (track, weather, controller).
+The profile stays within the invariant set's assumptions (lead braking <= 8 m/s^2, lead
+acceleration <= 3.5 m/s^2, lead speed <= 30 m/s). The ego drives from station 0 to the track's
+end; the time limit is 90 s. Names read ``T1-W3-C2`` (track, weather, controller).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from percorr.sim.scenario import Scenario
 __all__ = [
     "GRID_CONTROLLERS",
     "GRID_LEAD",
+    "GRID_LEAD_SPEED",
     "GRID_TRACKS",
     "GRID_WEATHERS",
     "grid_scenario",
@@ -35,13 +41,15 @@ GRID_WEATHERS = ("W1", "W2", "W3", "W4", "W5", "W6")
 GRID_CONTROLLERS = ("C1", "C2", "C3")
 
 GRID_LEAD = LeadProfile(
-    cruise_speed=16.0,
-    accel=1.5,
+    cruise_speed=28.0,
+    accel=3.0,
     events=(
-        LeadEvent(start_time=8.0, target_speed=8.0, decel=3.0, hold=3.0),
-        LeadEvent(start_time=20.0, target_speed=2.0, decel=6.5, hold=2.0),
+        LeadEvent(start_time=0.0, target_speed=16.0, decel=3.0, hold=3.0),
+        LeadEvent(start_time=3.0, target_speed=8.0, decel=3.0, hold=2.0),
+        LeadEvent(start_time=9.0, target_speed=2.0, decel=6.5, hold=1.0),
     ),
 )
+GRID_LEAD_SPEED = 16.0  # [m/s] the lead's speed at t = 0
 
 
 def grid_scenario(track: str, weather: str, controller: str, seed: int = 0) -> Scenario:
@@ -52,6 +60,7 @@ def grid_scenario(track: str, weather: str, controller: str, seed: int = 0) -> S
         weather=weather,
         controller=controller,
         lead=GRID_LEAD,
+        lead_speed=GRID_LEAD_SPEED,
         ego_speed=16.0,
         gap=55.0,
         set_speed=20.0,

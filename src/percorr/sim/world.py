@@ -5,9 +5,10 @@ that follows the lane centre with its scripted speed profile. The world computes
 ground-truth state ``x`` (see :mod:`percorr.types`), checks safety, and renders the ego camera.
 
 An episode of a scene ends at the first of: the ego's body centre crossing the finish line
-(``finished``), an unsafe state (``collision``: d_F <= vehicle length; ``lane_departure``:
-|d_L| >= L/2), or the scenario's timeout (``timeout``). Ended scenes are frozen; the batch keeps
-stepping until every scene has ended.
+(``finished``, timed where the line was crossed within the step), an unsafe state
+(``collision``: d_F <= vehicle length; ``lane_departure``: |d_L| >= L/2), or the scenario's
+timeout (``timeout``). Ended scenes are frozen; the batch keeps stepping until every scene has
+ended.
 """
 
 from __future__ import annotations
@@ -227,9 +228,16 @@ class World:
         x[:, D_F] = self.lead_s - x[:, P_E]
         return x
 
-    def _check_end(self, active: BoolArray) -> BoolArray:
+    def _check_end(self, active: BoolArray, prev_station: FloatArray | None = None) -> BoolArray:
+        """End the scenes that finished, became unsafe or timed out at this step.
+
+        A finish is timed where the body centre crossed the line, interpolated linearly within
+        the step from ``prev_station`` (so times to finish resolve differences below ``dt``);
+        violations and timeouts are timed at the step.
+        """
         kind = unsafe_kind(self._x, self.vehicle.length)
-        finished = self._x[:, P_E] >= self.finish
+        station = self._x[:, P_E]
+        finished = station >= self.finish
         timed_out = self.time >= self.timeout - 1e-9
         new = np.where(
             kind != RUNNING,
@@ -237,8 +245,14 @@ class World:
             np.where(finished, FINISHED, np.where(timed_out, TIMEOUT, RUNNING)),
         )
         ended = active & (self.outcome == RUNNING) & (new != RUNNING)
+        when = np.full(self.batch, self.time)
+        if prev_station is not None:
+            moved = station - prev_station
+            frac = np.clip((self.finish - prev_station) / np.where(moved > 0, moved, 1.0), 0, 1)
+            crossed = (new == FINISHED) & (moved > 0)
+            when = np.where(crossed, self.time - self.dt * (1.0 - frac), when)
         self.outcome = np.where(ended, new, self.outcome)
-        self.end_time = np.where(ended, self.time, self.end_time)
+        self.end_time = np.where(ended, when, self.end_time)
         return np.asarray(ended)
 
     # ------------------------------------------------------------------ dynamics
@@ -267,9 +281,10 @@ class World:
         self.last_controls = np.where(running[:, None], u, self.last_controls)
         self.time += self.dt
         self.steps += 1
+        prev_station = self._x[:, P_E].copy()
         x = self._ground_truth()
         self._x = np.where(running[:, None], x, self._x)
-        ended = self._check_end(running)
+        ended = self._check_end(running, prev_station)
         return StepResult(
             x=self._x.copy(), outcome=self.outcome.copy(), just_ended=ended, time=self.time
         )
