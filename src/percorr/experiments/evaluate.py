@@ -130,25 +130,92 @@ def read_results_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def safety_table(rows: Sequence[ScenarioResult]) -> str:
-    """A text table like the paper's: weather x controller rows, one column per track.
+_OUTCOME_CODE = {"none": "ok", "collision": "COL", "lane_departure": "LANE", "timeout": "TIME"}
 
-    A cell is ``ok`` (finished safely), ``COL`` (collision), ``LANE`` (lane departure) or
-    ``TIME`` (timeout without violation).
+
+def _track_label(text: str) -> str:
+    """A track's own ``name`` (read from its TOML file), or the text itself for a built-in."""
+    from percorr.errors import ConfigError
+    from percorr.sim.track import resolve_track
+
+    if not text.strip().lower().endswith(".toml"):
+        return text
+    try:
+        return resolve_track(text).name
+    except ConfigError:  # the file is gone or broken since the run: fall back to its stem
+        return Path(text).stem
+
+
+def _weather_label(text: str) -> str:
+    """A weather's own ``name`` (a preset's, or the one in its TOML file)."""
+    from percorr.errors import ConfigError
+    from percorr.sim.weather import resolve_weather
+
+    try:
+        return resolve_weather(text).name
+    except ConfigError:
+        return Path(text).stem if text.strip().lower().endswith(".toml") else text
+
+
+def _labels(values: Sequence[str], label: Callable[[str], str]) -> dict[str, str]:
+    """Display label per distinct value; values whose labels collide keep their own text."""
+    out = {v: label(v) for v in dict.fromkeys(values)}
+    taken = list(out.values())
+    return {v: (lab if taken.count(lab) == 1 else v) for v, lab in out.items()}
+
+
+def _text_table(header: Sequence[str], body: Sequence[Sequence[str]], left: int) -> list[str]:
+    """Columns as wide as their widest entry; the first ``left`` columns left-aligned."""
+    widths = [max(len(row[j]) for row in (header, *body)) for j in range(len(header))]
+
+    def fmt(row: Sequence[str]) -> str:
+        cells = [
+            f"{cell:<{w}s}" if j < left else f"{cell:>{w}s}"
+            for j, (cell, w) in enumerate(zip(row, widths, strict=True))
+        ]
+        return "  ".join(cells).rstrip()
+
+    return [fmt(header), *(fmt(row) for row in body)]
+
+
+def safety_table(rows: Sequence[ScenarioResult]) -> str:
+    """A text table of outcomes; the last line counts the scenarios that finished safely.
+
+    An outcome is ``ok`` (finished safely), ``COL`` (collision), ``LANE`` (lane departure) or
+    ``TIME`` (timeout without violation). When the scenarios form a full track x weather x
+    controller product with exactly one scenario per cell (the 54-scenario grid, or any
+    sub-product of it), the table is the paper's: one row per weather and controller, one column
+    per track. Otherwise (a subset, or several scenarios sharing a cell, say two lead behaviours)
+    it has one row per scenario, in the given order: scenario, track, weather, controller,
+    outcome, so no scenario is hidden behind another. Tracks and weathers are shown by their own
+    ``name`` (the one inside a TOML file, not the file's name); columns fit the longest entry.
     """
-    code = {"none": "ok", "collision": "COL", "lane_departure": "LANE", "timeout": "TIME"}
-    tracks = sorted({r.track for r in rows}, key=lambda t: [r.track for r in rows].index(t))
-    weathers = sorted({r.weather for r in rows}, key=lambda w: [r.weather for r in rows].index(w))
+    tracks = _labels([r.track for r in rows], _track_label)
+    weathers = _labels([r.weather for r in rows], _weather_label)
     ctrls = sorted({r.controller for r in rows})
     by = {(r.track, r.weather, r.controller): r for r in rows}
-    lines = ["weather ctrl  " + "".join(f"{t:>8s}" for t in tracks)]
-    for w in weathers:
-        for c in ctrls:
-            cells = []
-            for t in tracks:
-                r = by.get((t, w, c))
-                cells.append(f"{code[r.violation] if r else '-':>8s}")
-            lines.append(f"{w:7s} {c:5s}" + "".join(cells))
+    full = len(by) == len(rows) == len(tracks) * len(weathers) * len(ctrls)
+    if full:
+        header = ["weather", "ctrl", *tracks.values()]
+        body = [
+            [weathers[w], c, *(_OUTCOME_CODE[by[t, w, c].violation] for t in tracks)]
+            for w in weathers
+            for c in ctrls
+        ]
+        lines = _text_table(header, body, left=2)
+    else:
+        header = ["scenario", "track", "weather", "ctrl", "outcome"]
+        body = [
+            [
+                r.scenario,
+                tracks[r.track],
+                weathers[r.weather],
+                r.controller,
+                _OUTCOME_CODE[r.violation],
+            ]
+            for r in rows
+        ]
+        lines = _text_table(header, body, left=5)
     n_safe = sum(r.safe and r.finished for r in rows)
     lines.append(f"safe and finished: {n_safe}/{len(rows)}")
     return "\n".join(lines)
