@@ -151,6 +151,17 @@ def test_fallback_is_flagged_and_can_pass_the_observation_through():
     np.testing.assert_array_equal(passthrough.y_hat, y)
 
 
+def test_fallback_never_returns_a_candidate_the_set_excludes():
+    """With no candidate inside R, the riskiest *valid* candidate is chosen, not any candidate."""
+    cand = np.zeros((2, 3, 7))
+    cand[:, :, 6] = [[4.0, 6.0, 7.0], [5.0, 6.0, 7.0]]  # all gaps below R's 8 m: fallback
+    valid = np.array([[False, True, True], [False, False, False]])
+    res = correct(cand, R, RiskFunction.paper(), valid=valid)
+    assert res.fallback.all()
+    assert res.index[0] == 1  # 4 m is riskier but lies outside the (shrunk) set
+    assert res.index[1] == 0  # a row with no valid candidate still gets the riskiest one
+
+
 def test_hull_corner_makes_the_box_case_exact():
     """With a box R, the corrector attains max J over hull ∩ R even when no sample reaches it."""
 

@@ -9,9 +9,11 @@ of largest risk ``J``. Candidates are the set's N samples and, with ``candidates
 ``candidates="samples"`` only the N samples are used, as in the paper.
 
 Fallback (no candidate inside ``R``; can only happen if the contract failed to conform or the
-state already left ``R``): ``"riskiest"`` (default) returns the riskiest candidate regardless of
-``R``, the cautious choice; ``"observation"`` passes ``y`` through unchanged. Either way the row
-is flagged in :attr:`Correction.fallback`. Ties in ``J`` go to the lowest candidate index.
+state already left ``R``): ``"riskiest"`` (default) returns the riskiest candidate of the set
+regardless of ``R`` (candidates the set excludes, such as samples outside a shrunk hull, are
+never chosen unless the set has none), the cautious choice; ``"observation"`` passes ``y``
+through unchanged. Either way the row is flagged in :attr:`Correction.fallback`. Ties in ``J``
+go to the lowest candidate index.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ class Correction:
         n_inside: ``(B,) int64`` candidates inside ``R``.
         fallback: ``(B,) bool`` rows where no candidate was inside ``R``.
         y_hat: ``(B, dy) float64`` ``h*(x_hat)`` (from :class:`RuntimeCorrector`), else ``None``.
+        set: the predicted sets ``M^-1(y)`` the candidates came from (from
+            :class:`RuntimeCorrector`), else ``None``.
     """
 
     x_hat: FloatArray
@@ -60,6 +64,7 @@ class Correction:
     n_inside: IntArray
     fallback: BoolArray
     y_hat: FloatArray | None = None
+    set: SampleSet | None = None
 
 
 def correct(
@@ -90,7 +95,10 @@ def correct(
     idx = masked.argmax(axis=1)
     any_inside = inside.any(axis=1)
     if not any_inside.all():
-        idx = np.where(any_inside, idx, j.argmax(axis=1))
+        # fallback: the riskiest candidate of the set (outside R), never one the set excludes
+        pool = np.ones_like(inside) if valid is None else np.asarray(valid, dtype=bool)
+        pool = np.where(pool.any(axis=1, keepdims=True), pool, True)
+        idx = np.where(any_inside, idx, np.where(pool, j, -np.inf).argmax(axis=1))
     rows = np.arange(b)
     return Correction(
         x_hat=candidates[rows, idx],
@@ -214,7 +222,9 @@ class RuntimeCorrector:
         y_hat = np.asarray(self.observe(out.x_hat), dtype=np.float64)
         if self.fallback == "observation" and out.fallback.any():
             y_hat = np.where(out.fallback[:, None], y, y_hat)
-        return Correction(out.x_hat, out.risk, out.index, out.n_inside, out.fallback, y_hat)
+        return Correction(
+            out.x_hat, out.risk, out.index, out.n_inside, out.fallback, y_hat, set=pset
+        )
 
     def __call__(self, y: FloatArray, context: FloatArray | None = None) -> FloatArray:
         """``(B, dy) -> (B, dy)`` corrected observations."""
