@@ -31,7 +31,7 @@ def test_mypy() -> None:
 
 def test_deptry_declared_dependencies_match_imports() -> None:
     """Imported but undeclared, declared but unused, transitive only, or a dev extra in src/."""
-    res = _run(sys.executable, "-m", "deptry", "src")
+    res = _run(sys.executable, "-m", "deptry", "--no-ansi", "src")
     assert res.returncode == 0, res.stdout + res.stderr
 
 
