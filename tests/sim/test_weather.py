@@ -10,7 +10,10 @@ import pytest
 
 from percorr.errors import ConfigError
 from percorr.sim.weather import (
+    CONTRACT_MARGIN,
+    CONTRACT_WEATHERS,
     TEST_WEATHERS,
+    TRAIN_MARGIN,
     TRAIN_WEATHERS,
     WEATHER_FIELDS,
     WEATHER_RANGES,
@@ -18,7 +21,9 @@ from percorr.sim.weather import (
     WeatherBatch,
     get_weather,
     load_weather_toml,
+    preset_names,
     resolve_weather,
+    weather_distance,
 )
 
 STORM = Path(__file__).resolve().parents[2] / "src" / "percorr" / "data" / "weathers" / "storm.toml"
@@ -113,6 +118,67 @@ def test_training_presets_span_the_space() -> None:
     assert fog.max() >= 60 and rain.max() >= 75  # heavy cases exist
     assert np.median(fog) == 0 and np.median(rain) == 0  # but the bulk is benign
     assert (np.array([w.wetness for w in train]) > 0).sum() >= 5
+
+
+def test_contract_preset_names() -> None:
+    assert CONTRACT_WEATHERS == tuple(f"CW{i:02d}" for i in range(1, 21))
+    assert preset_names() == (*TEST_WEATHERS, *TRAIN_WEATHERS, *CONTRACT_WEATHERS)
+    assert get_weather("cw07").name == "CW07"
+
+
+def test_weather_distance_normalisation_and_glare_band() -> None:
+    base = Weather()
+    assert weather_distance(base, base) == 0.0
+    assert weather_distance(base, base.replace(fog_density=100)) == pytest.approx(1.0)
+    assert weather_distance(base, base.replace(precipitation=30)) == pytest.approx(0.3)
+    assert weather_distance(base, base.replace(sun_altitude_angle=-45)) == pytest.approx(0.5)
+    both = base.replace(fog_density=30, precipitation=40)
+    assert weather_distance(base, both) == pytest.approx(0.5)
+    assert weather_distance(both, base) == weather_distance(base, both)
+    # The azimuth counts only when both suns are in the glare band (0..15 deg), wrapped at 360.
+    low = base.replace(sun_altitude_angle=5, sun_azimuth_angle=350)
+    assert weather_distance(low, low.replace(sun_azimuth_angle=80)) == pytest.approx(0.5)
+    high = base.replace(sun_altitude_angle=60, sun_azimuth_angle=350)
+    assert weather_distance(high, high.replace(sun_azimuth_angle=80)) == 0.0
+
+
+@pytest.mark.parametrize("name", CONTRACT_WEATHERS)
+def test_contract_presets_keep_a_margin_from_test_and_training(name: str) -> None:
+    cw = get_weather(name)
+    for w in TEST_WEATHERS:
+        d = weather_distance(cw, get_weather(w))
+        assert d >= CONTRACT_MARGIN, f"{name} is only {d:.3f} from {w}"
+    for w in TRAIN_WEATHERS:
+        assert cw.params() != get_weather(w).params()
+        d = weather_distance(cw, get_weather(w))
+        assert d >= TRAIN_MARGIN, f"{name} is only {d:.3f} from {w}"
+    others = [get_weather(c).params() for c in CONTRACT_WEATHERS if c != name]
+    assert cw.params() not in others
+
+
+def test_contract_presets_span_the_test_weathers() -> None:
+    cws = [get_weather(n) for n in CONTRACT_WEATHERS]
+    fog = np.array([w.fog_density for w in cws])
+    rain = np.array([w.precipitation for w in cws])
+    alt = np.array([w.sun_altitude_angle for w in cws])
+    az = np.array([w.sun_azimuth_angle for w in cws])
+    assert fog.min() == 0 and fog.max() >= 90
+    assert rain.min() == 0 and rain.max() == 100
+    assert (alt >= 30).sum() >= 5  # day
+    low = (alt >= 0) & (alt <= 15)
+    assert low.sum() >= 3  # dusk, glare band
+    ahead = np.abs((az + 180.0) % 360.0 - 180.0) <= 20.0
+    assert (low & ahead).sum() >= 2  # low sun ahead
+    assert ((alt < 0) & (alt >= -7)).sum() >= 2  # twilight
+    assert (alt < -7).sum() >= 4  # night
+    # Every test weather lies inside the range the contract presets span, field by field.
+    for w in (get_weather(n) for n in TEST_WEATHERS):
+        assert fog.min() <= w.fog_density <= fog.max()
+        assert rain.min() <= w.precipitation <= rain.max()
+        assert alt.min() <= w.sun_altitude_angle <= alt.max()
+    # Severe fog and rain come by day and by night.
+    severe = (fog >= 80) & (rain >= 60)
+    assert (severe & (alt > 15)).any() and (severe & (alt < -7)).any()
 
 
 def test_get_weather_case_insensitive_and_lists_names_on_typo() -> None:

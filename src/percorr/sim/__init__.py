@@ -16,6 +16,7 @@ from percorr.sim.track import (
 )
 from percorr.sim.vehicle import MODEL3, VehicleParams, step, step_dynamic, step_kinematic
 from percorr.sim.weather import (
+    CONTRACT_WEATHERS,
     TEST_WEATHERS,
     TRAIN_WEATHERS,
     Weather,
@@ -28,6 +29,7 @@ from percorr.sim.world import OUTCOMES, World
 
 __all__ = [
     "BUILTIN_TRACKS",
+    "CONTRACT_WEATHERS",
     "MODEL3",
     "OUTCOMES",
     "TEST_WEATHERS",

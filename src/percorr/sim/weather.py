@@ -11,6 +11,28 @@ Presets:
   ``W6`` is a clear noon.
 * ``TR01`` .. ``TR20``: twenty *training* weathers spanning day, dusk and night, dry and wet, fog
   and rain from none to heavy, leaning benign to moderate. None equals a test preset.
+* ``CW01`` .. ``CW20``: twenty *contract* weathers, the environments in which the data set ``D``
+  of a perception contract is collected. Together they span the environment space ``E'`` on
+  which a contract is claimed: clear to as severe as the test weathers (fog up to 95, rain up to
+  100), by day, at dusk with the low sun ahead, beside or behind, in twilight and at night.
+
+A contract fitted on data from ``CW01`` .. ``CW20`` makes its claim for ``E'`` only: for weathers
+inside the region these presets span. Its conformance in the test weathers measures how well it
+carries over to environments it did not see; it says nothing about weathers outside ``E'``
+(snow, a sun at other angles with glare, fog beyond 95, ...).
+
+Separation. :func:`weather_distance` measures how far apart two weathers are in the fields that
+change the image most (fog, rain, sun)::
+
+    d(a, b) = sqrt((dfog / 100)^2 + (drain / 100)^2 + (dalt / 90)^2 + (g * daz / 180)^2)
+
+with ``dfog``, ``drain`` the differences of ``fog_density`` and ``precipitation`` [%], ``dalt``
+of ``sun_altitude_angle`` [deg], ``daz`` the wrapped difference of ``sun_azimuth_angle`` [deg]
+and ``g = 1`` when both suns are in the renderer's glare band (altitude 0..15 deg), else 0 (the
+azimuth changes nothing else in the image). Every contract preset is at least
+:data:`CONTRACT_MARGIN` (0.15, e.g. 15 points of fog or 13.5 degrees of sun altitude) from every
+test preset, and at least :data:`TRAIN_MARGIN` (0.05) from every training preset, so that data
+in a test weather is data not in ``D``.
 
 Example::
 
@@ -36,7 +58,10 @@ from percorr.errors import ConfigError
 from percorr.types import FloatArray, IntArray
 
 __all__ = [
+    "CONTRACT_MARGIN",
+    "CONTRACT_WEATHERS",
     "TEST_WEATHERS",
+    "TRAIN_MARGIN",
     "TRAIN_WEATHERS",
     "WEATHER_FIELDS",
     "WEATHER_RANGES",
@@ -46,6 +71,7 @@ __all__ = [
     "load_weather_toml",
     "preset_names",
     "resolve_weather",
+    "weather_distance",
 ]
 
 _INF = math.inf
@@ -351,14 +377,243 @@ _TRAIN: Final[tuple[Weather, ...]] = (
     ),
 )
 
-_PRESETS: Final[dict[str, Weather]] = {w.name: w for w in (*_TEST, *_TRAIN)}
+# Contract weathers: the environment space E' of D (see the module docstring).
+_CONTRACT: Final[tuple[Weather, ...]] = (
+    # -- day
+    _w("CW01", cloudiness=10, sun_azimuth_angle=150, sun_altitude_angle=50, wind_intensity=5),
+    _w(
+        "CW02",
+        cloudiness=40,
+        fog_density=25,
+        fog_distance=4,
+        sun_azimuth_angle=270,
+        sun_altitude_angle=45,
+        wind_intensity=10,
+    ),
+    _w(
+        "CW03",
+        cloudiness=70,
+        precipitation=35,
+        precipitation_deposits=15,
+        fog_density=10,
+        sun_azimuth_angle=60,
+        sun_altitude_angle=40,
+        wetness=45,
+        wind_intensity=25,
+    ),
+    _w(
+        "CW04",
+        cloudiness=90,
+        precipitation=90,
+        precipitation_deposits=50,
+        fog_density=40,
+        fog_distance=2,
+        sun_azimuth_angle=200,
+        sun_altitude_angle=50,
+        wetness=90,
+        wind_intensity=55,
+        fog_falloff=0.3,
+    ),
+    _w(
+        "CW05",
+        cloudiness=80,
+        precipitation=20,
+        fog_density=90,
+        fog_distance=0,
+        sun_azimuth_angle=330,
+        sun_altitude_angle=55,
+        wetness=40,
+        wind_intensity=15,
+        fog_falloff=0.5,
+    ),
+    _w(
+        "CW06",
+        cloudiness=100,
+        precipitation=100,
+        precipitation_deposits=80,
+        fog_density=95,
+        fog_distance=0,
+        sun_azimuth_angle=100,
+        sun_altitude_angle=60,
+        wetness=100,
+        wind_intensity=70,
+        fog_falloff=0.4,
+    ),
+    _w(
+        "CW07",
+        cloudiness=50,
+        precipitation=15,
+        fog_density=15,
+        sun_azimuth_angle=300,
+        sun_altitude_angle=85,
+        wetness=20,
+        wind_intensity=30,
+    ),
+    _w(
+        "CW08",
+        cloudiness=100,
+        fog_density=15,
+        sun_azimuth_angle=30,
+        sun_altitude_angle=20,
+        wetness=80,
+        precipitation_deposits=60,
+        wind_intensity=20,
+    ),
+    _w(
+        "CW09",
+        cloudiness=30,
+        dust_storm=40,
+        fog_density=30,
+        fog_distance=5,
+        sun_azimuth_angle=100,
+        sun_altitude_angle=30,
+        scattering_intensity=2.0,
+        mie_scattering_scale=0.1,
+        wind_intensity=60,
+    ),
+    # -- low sun and dusk (glare band 0..15 deg)
+    _w("CW10", cloudiness=10, fog_density=5, sun_azimuth_angle=355, sun_altitude_angle=4),
+    _w(
+        "CW11",
+        cloudiness=40,
+        precipitation=40,
+        precipitation_deposits=10,
+        fog_density=50,
+        fog_distance=3,
+        sun_azimuth_angle=15,
+        sun_altitude_angle=10,
+        wetness=50,
+        wind_intensity=30,
+    ),
+    _w(
+        "CW12",
+        cloudiness=70,
+        precipitation=60,
+        precipitation_deposits=30,
+        fog_density=80,
+        fog_distance=1,
+        sun_azimuth_angle=180,
+        sun_altitude_angle=5,
+        wetness=70,
+        wind_intensity=40,
+        fog_falloff=0.3,
+    ),
+    _w(
+        "CW13",
+        cloudiness=85,
+        precipitation=95,
+        precipitation_deposits=60,
+        fog_density=30,
+        sun_azimuth_angle=90,
+        sun_altitude_angle=2,
+        wetness=95,
+        wind_intensity=75,
+    ),
+    # -- twilight
+    _w(
+        "CW14",
+        cloudiness=30,
+        fog_density=20,
+        fog_distance=5,
+        sun_azimuth_angle=250,
+        sun_altitude_angle=-4,
+        wind_intensity=5,
+    ),
+    _w(
+        "CW15",
+        cloudiness=60,
+        precipitation=30,
+        precipitation_deposits=15,
+        fog_density=70,
+        fog_distance=2,
+        sun_azimuth_angle=120,
+        sun_altitude_angle=-6,
+        wetness=55,
+        wind_intensity=20,
+        fog_falloff=0.3,
+    ),
+    # -- night
+    _w("CW16", cloudiness=0, sun_azimuth_angle=0, sun_altitude_angle=-45),
+    _w(
+        "CW17",
+        cloudiness=70,
+        precipitation=40,
+        precipitation_deposits=20,
+        fog_density=15,
+        sun_azimuth_angle=60,
+        sun_altitude_angle=-30,
+        wetness=60,
+        wind_intensity=35,
+    ),
+    _w(
+        "CW18",
+        cloudiness=50,
+        precipitation=10,
+        fog_density=60,
+        fog_distance=1,
+        sun_azimuth_angle=210,
+        sun_altitude_angle=-50,
+        wetness=30,
+        fog_falloff=0.4,
+    ),
+    _w(
+        "CW19",
+        cloudiness=90,
+        precipitation=90,
+        precipitation_deposits=45,
+        fog_density=50,
+        fog_distance=2,
+        sun_azimuth_angle=330,
+        sun_altitude_angle=-15,
+        wetness=85,
+        wind_intensity=50,
+        fog_falloff=0.3,
+    ),
+    _w(
+        "CW20",
+        cloudiness=100,
+        precipitation=95,
+        precipitation_deposits=75,
+        fog_density=95,
+        fog_distance=0,
+        sun_azimuth_angle=150,
+        sun_altitude_angle=-60,
+        wetness=100,
+        wind_intensity=65,
+        fog_falloff=0.5,
+    ),
+)
+
+_PRESETS: Final[dict[str, Weather]] = {w.name: w for w in (*_TEST, *_TRAIN, *_CONTRACT)}
 TEST_WEATHERS: Final[tuple[str, ...]] = tuple(w.name for w in _TEST)
 TRAIN_WEATHERS: Final[tuple[str, ...]] = tuple(w.name for w in _TRAIN)
+CONTRACT_WEATHERS: Final[tuple[str, ...]] = tuple(w.name for w in _CONTRACT)
+
+CONTRACT_MARGIN: Final = 0.15  # least weather_distance from a contract preset to a test preset
+TRAIN_MARGIN: Final = 0.05  # least weather_distance from a contract preset to a training preset
+_GLARE_BAND: Final = (0.0, 15.0)  # [deg] sun altitudes at which the azimuth shows (glare)
+
+
+def weather_distance(a: Weather, b: Weather) -> float:
+    """Normalised distance of two weathers in fog, rain and sun (see the module docstring).
+
+    0 for equal fog, rain and sun; 1 is, e.g., no fog against full fog. Dimensionless.
+    """
+    lo, hi = _GLARE_BAND
+    daz = abs((a.sun_azimuth_angle - b.sun_azimuth_angle + 180.0) % 360.0 - 180.0)
+    glare = all(lo <= w.sun_altitude_angle <= hi for w in (a, b))
+    terms = (
+        (a.fog_density - b.fog_density) / 100.0,
+        (a.precipitation - b.precipitation) / 100.0,
+        (a.sun_altitude_angle - b.sun_altitude_angle) / 90.0,
+        daz / 180.0 if glare else 0.0,
+    )
+    return math.sqrt(sum(t * t for t in terms))
 
 
 def preset_names() -> tuple[str, ...]:
-    """All preset names, test presets first."""
-    return (*TEST_WEATHERS, *TRAIN_WEATHERS)
+    """All preset names: test presets first, then training and contract presets."""
+    return (*TEST_WEATHERS, *TRAIN_WEATHERS, *CONTRACT_WEATHERS)
 
 
 def get_weather(name: str) -> Weather:
