@@ -140,3 +140,21 @@ def test_synthetic_errors_follow_the_documented_model():
     err = y[:, 0] - x[:, 4]
     assert abs(err[fog < 0.1].std() - 0.012) < 0.001
     assert abs(err[fog > 0.9].std() - 0.048) < 0.003
+
+
+def test_info_and_extra_columns_roundtrip(tmp_path):
+    ds = _small()
+    ds = PairDataset(
+        ds.Y, ds.X, ds.E, ds.y_names, ds.x_names, ds.e_names, ds.units, {"seed": 3, "w": ["CW01"]}
+    )
+    path = tmp_path / "d.parquet"
+    ds.to_parquet(path, extra={"episode": np.array([0, 0, 1])})
+    back = load_dataset(path)
+    assert back.info == {"seed": 3, "w": ["CW01"]}
+    assert back.subset([2, 0]).info == back.info
+    assert pq.read_table(path).column("episode").to_pylist() == [0, 0, 1]
+    assert load_dataset(_write(tmp_path, {"ya": [1.0], "xa": [2.0]}, META)).info == {}
+    with pytest.raises(ConfigError, match="clashes"):
+        ds.to_parquet(path, extra={"d_L": np.zeros(3)})
+    with pytest.raises(ConfigError, match="shape"):
+        ds.to_parquet(path, extra={"episode": np.zeros(2)})

@@ -15,14 +15,19 @@ File schema (Parquet, one row per pair):
 Other columns (episode id, time, ...) are allowed and ignored. Names are free, but state columns
 named as in :data:`percorr.types.STATE_NAMES` let :class:`~percorr.contracts.RuntimeCorrector`
 place them in the state vector without further configuration.
+
+Optionally the key ``percorr.info`` holds a second JSON object describing where the data came from
+(for ``percorr collect``: weathers, tracks, seed, number of pairs, version); it is read back into
+:attr:`PairDataset.info` and never used for fitting.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -31,9 +36,16 @@ import pyarrow.parquet as pq
 from percorr.errors import ConfigError
 from percorr.types import FloatArray, IntArray
 
-__all__ = ["DATASET_METADATA_KEY", "DATASET_SCHEMA_VERSION", "PairDataset", "load_dataset"]
+__all__ = [
+    "DATASET_INFO_KEY",
+    "DATASET_METADATA_KEY",
+    "DATASET_SCHEMA_VERSION",
+    "PairDataset",
+    "load_dataset",
+]
 
 DATASET_METADATA_KEY = "percorr.dataset"
+DATASET_INFO_KEY = "percorr.info"
 DATASET_SCHEMA_VERSION = 1
 
 
@@ -61,6 +73,7 @@ class PairDataset:
         E: ``(n, de) float64`` environment parameters (``de`` may be 0).
         y_names, x_names, e_names: column names, one per array column.
         units: optional unit strings by column name.
+        info: optional JSON-serialisable description of the data's origin (not used for fitting).
     """
 
     Y: FloatArray
@@ -70,6 +83,7 @@ class PairDataset:
     x_names: tuple[str, ...]
     e_names: tuple[str, ...] = ()
     units: dict[str, str] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         Y = _as_2d(self.Y, "Y", None)
@@ -113,6 +127,7 @@ class PairDataset:
             self.x_names,
             self.e_names,
             dict(self.units),
+            dict(self.info),
         )
 
     def select_state(self, names: Sequence[str]) -> PairDataset:
@@ -133,6 +148,7 @@ class PairDataset:
             tuple(names),
             self.e_names,
             dict(self.units),
+            dict(self.info),
         )
 
     def split(
@@ -158,12 +174,25 @@ class PairDataset:
         return tuple(self.subset(p) for p in parts)
 
     # -- files -----------------------------------------------------------------------------
-    def to_parquet(self, path: str | Path) -> None:
-        """Write the documented Parquet schema (float64 columns + ``percorr.dataset`` metadata)."""
+    def to_parquet(self, path: str | Path, extra: Mapping[str, np.ndarray] | None = None) -> None:
+        """Write the documented Parquet schema (float64 columns + ``percorr.dataset`` metadata).
+
+        ``extra``: further ``(n,)`` columns (episode id, time, ...) written as they are and
+        ignored by :func:`load_dataset`. ``info`` goes under ``percorr.info`` when not empty.
+        """
         cols: dict[str, np.ndarray] = {}
         for arr, names in ((self.Y, self.y_names), (self.X, self.x_names), (self.E, self.e_names)):
             for j, c in enumerate(names):
                 cols[c] = arr[:, j]
+        for c, values in (extra or {}).items():
+            col = np.asarray(values)
+            if c in cols:
+                raise ConfigError(f"extra column {c!r} clashes with a y, x or e column")
+            if col.shape != (len(self),):
+                raise ConfigError(
+                    f"extra column {c!r} has shape {col.shape}, expected ({len(self)},)"
+                )
+            cols[c] = col
         meta = {
             "schema_version": DATASET_SCHEMA_VERSION,
             "y": list(self.y_names),
@@ -171,7 +200,13 @@ class PairDataset:
             "e": list(self.e_names),
             "units": {k: v for k, v in self.units.items() if k in cols},
         }
-        table = pa.table(cols).replace_schema_metadata({DATASET_METADATA_KEY: json.dumps(meta)})
+        schema_meta = {DATASET_METADATA_KEY: json.dumps(meta)}
+        if self.info:
+            try:
+                schema_meta[DATASET_INFO_KEY] = json.dumps(self.info, sort_keys=True)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"data set info is not JSON-serialisable: {exc}") from exc
+        table = pa.table(cols).replace_schema_metadata(schema_meta)
         pq.write_table(table, str(path))
 
 
@@ -246,6 +281,16 @@ def load_dataset(path: str | Path) -> PairDataset:
         raise ConfigError(f"{p}: metadata entry 'units' must be an object")
     if table.num_rows == 0:
         raise ConfigError(f"{p}: the data set has no rows")
+    info: dict[str, Any] = {}
+    raw_info = (table.schema.metadata or {}).get(DATASET_INFO_KEY.encode())
+    if raw_info is not None:
+        try:
+            loaded = json.loads(raw_info.decode())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{p}: {DATASET_INFO_KEY!r} metadata is not valid JSON") from exc
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{p}: {DATASET_INFO_KEY!r} metadata must be a JSON object")
+        info = loaded
     return PairDataset(
         arrays["y"],
         arrays["x"],
@@ -254,4 +299,5 @@ def load_dataset(path: str | Path) -> PairDataset:
         tuple(roles["x"]),
         tuple(roles["e"]),
         {str(k): str(v) for k, v in units.items()},
+        info,
     )
