@@ -12,16 +12,27 @@ import numpy as np
 from percorr.experiments.runner import EpisodeLog, Observer, run_closed_loop
 from percorr.sim.scenario import Scenario
 from percorr.sim.world import FINISHED, OUTCOMES, World
-from percorr.types import D_F, D_L, lead_seen
+from percorr.types import (
+    D_F,
+    D_L,
+    SENSOR_RANGE,
+    THETA,
+    Y_D_F,
+    Y_D_L,
+    Y_THETA,
+    lead_seen,
+)
 
 __all__ = [
     "RESULT_COLUMNS",
+    "SET_COLUMNS",
     "ScenarioResult",
     "evaluate",
     "evaluate_batch",
     "read_results_csv",
     "results_from_log",
     "safety_table",
+    "set_diagnostics",
     "write_results_csv",
 ]
 
@@ -40,7 +51,18 @@ RESULT_COLUMNS = (
     "end_time",
     "no_lead_rate",
     "steps",
+    "fallback_rate",
+    "set_width_theta",
+    "set_width_d_L",
+    "set_width_d_F",
+    "correction_theta",
+    "correction_d_L",
+    "correction_d_F",
+    "set_coverage",
+    "first_set_miss",
 )
+# Columns that only an observer with a predicted set (the corrected one) fills; NaN otherwise.
+SET_COLUMNS = RESULT_COLUMNS[RESULT_COLUMNS.index("fallback_rate") :]
 
 
 @dataclass(frozen=True)
@@ -61,12 +83,57 @@ class ScenarioResult:
     end_time: float  # when the episode ended
     no_lead_rate: float  # share of steps whose observation reported no lead
     steps: int
+    # Corrected observers only (NaN for the others), over the steps the scene was running:
+    fallback_rate: float = float("nan")  # share of steps where no candidate lay inside R
+    set_width_theta: float = float("nan")  # [rad] mean width of the predicted set
+    set_width_d_L: float = float("nan")  # [m]
+    set_width_d_F: float = float("nan")  # [m]
+    correction_theta: float = float("nan")  # [rad] mean |y_hat - y|: how much C_J intervened
+    correction_d_L: float = float("nan")  # [m]
+    correction_d_F: float = float("nan")  # [m] (both d_F capped at the sensor range)
+    set_coverage: float = float("nan")  # share of steps whose true state lay inside the set
+    first_set_miss: float = float("nan")  # [s] first step whose true state lay outside the set
+
+
+def set_diagnostics(log: EpisodeLog, i: int) -> dict[str, float]:
+    """The :data:`SET_COLUMNS` of scene ``i`` from a corrected run's records (empty if none).
+
+    Computed by the evaluation from the log, after the run: the true state is compared with the
+    set predicted at the same step; the observer never sees it.
+    """
+    ex = log.extras
+    if "set_lower" not in ex:
+        return {}
+    run = log.running[:, i]
+    if not run.any():
+        return {}
+    x = log.x[:-1][run, i]  # state at which each step's image was taken
+    lo, hi = ex["set_lower"][run, i], ex["set_upper"][run, i]
+    inside = np.all((x >= lo) & (x <= hi), axis=1)
+    width = np.where(np.isfinite(hi - lo), np.maximum(hi - lo, 0.0), np.nan)
+    y_h = ex["y_h"][run, i].copy()
+    y_hat = ex["y_hat"][run, i].copy()
+    for y in (y_h, y_hat):
+        y[:, Y_D_F] = np.minimum(y[:, Y_D_F], SENSOR_RANGE)
+    change = np.abs(y_hat - y_h).mean(axis=0)
+    miss = np.flatnonzero(~inside)
+    return {
+        "fallback_rate": float(ex["fallback"][run, i].mean()),
+        "set_width_theta": float(np.nanmean(width[:, THETA])),
+        "set_width_d_L": float(np.nanmean(width[:, D_L])),
+        "set_width_d_F": float(np.nanmean(width[:, D_F])),
+        "correction_theta": float(change[Y_THETA]),
+        "correction_d_L": float(change[Y_D_L]),
+        "correction_d_F": float(change[Y_D_F]),
+        "set_coverage": float(inside.mean()),
+        "first_set_miss": float(miss[0] * log.dt) if miss.size else float("nan"),
+    }
 
 
 def results_from_log(
     scenarios: Sequence[Scenario], log: EpisodeLog, observer: str
 ) -> list[ScenarioResult]:
-    """Per-scenario metrics from a batched run."""
+    """Per-scenario metrics from a batched run (with :func:`set_diagnostics` where they apply)."""
     rows = []
     alive = np.concatenate([np.ones((1, log.outcome.size), dtype=bool), log.running], axis=0)
     for i, sc in enumerate(scenarios):
@@ -93,6 +160,7 @@ def results_from_log(
                 end_time=float(log.end_time[i]),
                 no_lead_rate=float(1.0 - seen.mean()) if seen.size else 0.0,
                 steps=steps,
+                **set_diagnostics(log, i),
             )
         )
     return rows

@@ -14,7 +14,7 @@ from percorr.sim.camera import Frame
 from percorr.sim.world import World
 from percorr.types import FloatArray, IntArray
 
-__all__ = ["EpisodeLog", "Observer", "PerfectObs", "run_closed_loop"]
+__all__ = ["EpisodeLog", "Observer", "ObserverHooks", "PerfectObs", "run_closed_loop"]
 
 
 class Observer(Protocol):
@@ -30,6 +30,21 @@ class Observer(Protocol):
     def reset(self, batch: int) -> None: ...
 
     def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]: ...
+
+
+class ObserverHooks(Protocol):
+    """Optional extras an observer may have; the runner uses each one it finds.
+
+    * ``after_control(u, memory, dt)``: called after the controller acted on this step's
+      observation, with the controls ``(B, 3)`` and the controller's new memory (what the car
+      knows: applied commands, the controller's lead-speed estimate).
+    * ``step_record()``: arrays of this step to keep in :attr:`EpisodeLog.extras`, each
+      ``(B, ...)``; the log stacks them over steps to ``(T, B, ...)``.
+    """
+
+    def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None: ...
+
+    def step_record(self) -> dict[str, FloatArray]: ...
 
 
 @dataclass
@@ -60,7 +75,7 @@ class EpisodeLog:
     outcome: IntArray  # (B,) final outcome codes (see percorr.sim.world.OUTCOMES)
     end_time: FloatArray  # (B,) [s] when each episode ended
     frames: list[Frame] = field(default_factory=list)
-    extras: dict[str, FloatArray] = field(default_factory=dict)
+    extras: dict[str, FloatArray] = field(default_factory=dict)  # (T, B, ...) observer records
 
 
 def run_closed_loop(
@@ -86,6 +101,9 @@ def run_closed_loop(
     us: list[FloatArray] = []
     running: list[np.ndarray] = []
     frames: list[Frame] = []
+    records: dict[str, list[FloatArray]] = {}
+    after_control = getattr(observer, "after_control", None)
+    step_record = getattr(observer, "step_record", None)
     limit = max_steps if max_steps is not None else int(np.ceil(world.timeout.max() / world.dt)) + 1
     step = 0
     while not world.all_done and step < limit:
@@ -93,6 +111,11 @@ def run_closed_loop(
         if record_frames and frame is not None:
             frames.append(frame)
         u, memory = controller.act(y, world.ego_speed, memory, world.dt)
+        if after_control is not None:
+            after_control(u, memory, world.dt)
+        if step_record is not None:
+            for key, value in step_record().items():
+                records.setdefault(key, []).append(np.asarray(value))
         running.append(~world.done)
         world.step(u)
         ys.append(y)
@@ -114,4 +137,5 @@ def run_closed_loop(
         outcome=world.outcome.copy(),
         end_time=world.end_time.copy(),
         frames=frames,
+        extras={k: np.stack(v) for k, v in records.items()},
     )

@@ -1,0 +1,110 @@
+"""The corrected observer in the loop: no true state reaches it, and what the evaluation records."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from percorr.contracts import (
+    BoundedErrorContract,
+    RiskFunction,
+    RuntimeCorrector,
+    load_invariant_set,
+)
+from percorr.control import make_batch_controller
+from percorr.experiments.corrected import CorrectedObserver
+from percorr.experiments.evaluate import SET_COLUMNS, results_from_log
+from percorr.experiments.grid import select_scenarios
+from percorr.experiments.runner import run_closed_loop
+from percorr.perception import LearnedObserver, load_perception
+from percorr.rng import make_rng
+from percorr.sim.world import World
+from percorr.types import D_F, D_L, THETA, V_E, V_F
+
+
+class BlindWorld:
+    """A world seen through a keyhole: only what a car's own sensors could report.
+
+    ``render()`` (the camera), ``ego_speed`` (odometry), ``camera`` and ``batch`` pass through;
+    every other attribute, the true state ``x`` first of all, raises.
+    """
+
+    _allowed = frozenset({"render", "ego_speed", "camera", "batch"})
+
+    def __init__(self, world: World) -> None:
+        object.__setattr__(self, "_world", world)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in BlindWorld._allowed:
+            return getattr(object.__getattribute__(self, "_world"), name)
+        raise AssertionError(f"the corrected observer read world.{name}")
+
+
+def _observer(err: float = 0.3) -> CorrectedObserver:
+    # an exact contract for +-err errors on theta/10, d_L and d_F, enough to exercise C_J
+    ppc = BoundedErrorContract(
+        ("theta", "d_L", "d_F"),
+        (0, 1, 2),
+        (-err / 10, -err, -5 * err),
+        (err / 10, err, 5 * err),
+        n_samples=20,
+        rng=make_rng(0),
+    )
+    corrector = RuntimeCorrector(ppc, load_invariant_set(), RiskFunction.paper())
+    return CorrectedObserver(LearnedObserver(load_perception()), corrector)
+
+
+def test_the_corrected_observer_never_reads_the_true_state() -> None:
+    world = World(select_scenarios(["T1-W6-C1", "T3-W2-C3"]))
+    world.reset(0)
+    obs = _observer()
+    obs.reset(world.batch)
+    ctrl = make_batch_controller(["C1", "C3"])
+    mem = ctrl.init_memory(world.batch, world.set_speed)
+    for step in range(3):
+        v_e = world.ego_speed
+        y_hat, _ = obs.observe(BlindWorld(world), False)  # type: ignore[arg-type]
+        rec = obs.step_record()
+        # context columns: odometry speed, and the controller's lead-speed estimate so far
+        np.testing.assert_array_equal(rec["x_hat"][:, V_E], v_e)
+        np.testing.assert_array_equal(rec["x_hat"][:, V_F], v_e if step == 0 else mem.lead_speed)
+        u, mem = ctrl.act(y_hat, world.ego_speed, mem, world.dt)
+        obs.after_control(u, mem, world.dt)
+        world.step(u)
+    assert rec["y_hat"].shape == (2, 3) and rec["set_lower"].shape == (2, 7)
+    with pytest.raises(AssertionError, match=r"world\.x"):
+        _ = BlindWorld(world).x
+
+
+def test_a_corrected_run_records_the_set_and_its_diagnostics() -> None:
+    scenarios = select_scenarios(["T1-W6-C2"])
+    world = World(scenarios)
+    log = run_closed_loop(world, make_batch_controller(["C2"]), _observer(), max_steps=40)
+    for key in ("y_h", "y_hat", "x_hat", "set_lower", "set_upper", "fallback"):
+        assert log.extras[key].shape[:2] == (40, 1)
+    (row,) = results_from_log(scenarios, log, "corrected")
+    # an exact +-0.3 m box around h's d_L is 0.6 m wide (plus the float tolerance)
+    assert row.set_width_d_L == pytest.approx(0.6, abs=1e-6)
+    assert row.set_width_d_F == pytest.approx(3.0, abs=1e-6)
+    assert 0.0 <= row.set_coverage <= 1.0 and 0.0 <= row.fallback_rate <= 1.0
+    # the diagnostics agree with a direct count over the log
+    x = log.x[:-1, 0]
+    lo, hi = log.extras["set_lower"][:, 0], log.extras["set_upper"][:, 0]
+    cols = [THETA, D_L, D_F]
+    inside = np.all((x[:, cols] >= lo[:, cols]) & (x[:, cols] <= hi[:, cols]), axis=1)
+    assert row.set_coverage == pytest.approx(inside.mean())
+    # C_J picked the riskiest d_L: the corrected d_L sits at a face of the box, not at h's value
+    assert row.correction_d_L > 0.1
+
+
+def test_other_observers_leave_the_set_columns_empty() -> None:
+    from percorr.experiments.runner import PerfectObs
+
+    scenarios = select_scenarios(["T3-W6-C1"])
+    log = run_closed_loop(
+        World(scenarios), make_batch_controller(["C1"]), PerfectObs(), max_steps=5
+    )
+    (row,) = results_from_log(scenarios, log, "perfect")
+    assert all(np.isnan(getattr(row, c)) for c in SET_COLUMNS)
