@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +29,7 @@ __all__ = [
     "ScenarioResult",
     "evaluate",
     "evaluate_batch",
+    "read_results",
     "read_results_csv",
     "results_from_log",
     "safety_table",
@@ -196,6 +197,29 @@ def write_results_csv(rows: Sequence[ScenarioResult], path: str | Path) -> Path:
 def read_results_csv(path: str | Path) -> list[dict[str, str]]:
     with Path(path).open(newline="", encoding="utf-8") as fh:
         return list(csv.DictReader(fh))
+
+
+def read_results(path: str | Path) -> list[ScenarioResult]:
+    """``results.csv`` back as :class:`ScenarioResult` rows (columns missing from older files
+    take their defaults)."""
+    types = {f.name: f.type for f in fields(ScenarioResult)}
+    out = []
+    for raw in read_results_csv(path):
+        kw: dict[str, object] = {}
+        for key, text in raw.items():
+            kind = types.get(key)
+            if kind is None:
+                continue
+            if kind in ("bool", bool):
+                kw[key] = text == "True"
+            elif kind in ("int", int):
+                kw[key] = int(text)
+            elif kind in ("float", float):
+                kw[key] = float(text)
+            else:
+                kw[key] = text
+        out.append(ScenarioResult(**kw))  # type: ignore[arg-type]
+    return out
 
 
 _OUTCOME_CODE = {"none": "ok", "collision": "COL", "lane_departure": "LANE", "timeout": "TIME"}
