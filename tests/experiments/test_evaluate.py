@@ -163,3 +163,19 @@ def test_safety_table_uses_the_names_inside_toml_files_and_fits_them(tmp_path: P
     ]
     assert _columns(grid[1])[0] == (0, "night_thunderstorm")
     assert _columns(grid[1])[-1][0] + 2 == len(grid[0])
+
+
+def test_safety_table_keeps_tracks_apart_whose_files_share_a_name(tmp_path: Path) -> None:
+    paths = []
+    for stem, length in (("a", 200.0), ("b", 300.0)):
+        path = tmp_path / f"{stem}.toml"
+        path.write_text(
+            f'name = "same"\n[[segments]]\nkind = "straight"\nlength = {length}\n', "utf-8"
+        )
+        paths.append(str(path))
+    rows = [_result(f"run-{i}", p, "W6", "C1", "none") for i, p in enumerate(paths)]
+    # Two tracks x one weather x one controller: the grid, with a column per file.
+    header, first, footer = safety_table(rows).splitlines()
+    assert [c for _, c in _columns(header)] == ["weather", "ctrl", paths[0], paths[1]]
+    assert [c for _, c in _columns(first)] == ["W6", "C1", "ok", "ok"]
+    assert footer == "safe and finished: 2/2"
