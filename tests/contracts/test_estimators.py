@@ -98,7 +98,13 @@ def test_sets_hold_n_samples_and_calibration_moves_the_box_by_q(fitted, data, me
     assert raw.samples.shape == (b, 100, 3) and raw.lower.shape == (b, 3)
     assert raw.names == COLS
     np.testing.assert_allclose(cal.lower, raw.lower - est.quantile * est.x_std, atol=1e-9)
-    np.testing.assert_allclose(cal.upper, raw.upper + est.quantile * est.x_std, atol=1e-9)
+    # upper faces move by q too, and open to 1000 m from the d_F cap on (the target transform)
+    _, _, hi = est._raw(est.features(test.Y))  # normalised, capped units
+    hi_capped = (hi + est.quantile) * est.x_std + est.x_mean
+    opened = hi_capped >= est.transform.target_caps_vector(COLS)
+    assert opened[:, :2].sum() == 0  # only d_F is capped
+    np.testing.assert_allclose(cal.upper[~opened], hi_capped[~opened], atol=1e-9)
+    assert np.all(cal.upper[opened] >= 1000.0)
     # the raw hull contains its samples
     assert raw.contains(raw.samples).all()
     # deterministic: the same call gives the same sets, bit for bit
@@ -123,7 +129,7 @@ def test_same_seed_same_contract_bit_for_bit(data):
 def test_bnn_batched_pass_matches_per_sample_reference(fitted, data):
     """The frozen-bank local-reparameterisation pass equals a plain loop over samples."""
     est = fitted["bnn"]
-    yn = (data[2].Y[:5] - est.y_mean) / est.y_std
+    yn = est.features(data[2].Y[:5])
     out = est.runtime.forward(yn)
     lay, _ = _nets.layout(est._sizes())
     means = _nets.unflatten(est._mu, lay)
@@ -225,7 +231,7 @@ def test_collapsed_posterior_runs_as_the_mean_network(fitted, data):
         est._log_sigma = np.full_like(saved, -46.0)  # variance 1e-40, denormal in float32
         est._build()
         assert all(not lyr[1].any() and not lyr[3].any() for lyr in est.runtime.layers)
-        yn = (data[2].Y[:7] - est.y_mean) / est.y_std
+        yn = est.features(data[2].Y[:7])
         out = est.runtime.forward(yn)
         lay, _ = _nets.layout(est._sizes())
         ref = _nets.mlp_forward_np(yn, _nets.unflatten(est._mu, lay))[:, : len(est.x_names)]

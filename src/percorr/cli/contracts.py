@@ -10,33 +10,63 @@ import typer
 from percorr.cli._app import app, fail, parse_names
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 @app.command("fit-ppc")
 def fit_ppc(
     data: Path = typer.Argument(..., help="Data set D (Parquet, percorr.dataset schema)."),
     out: Path = typer.Option(..., "--out", help="Contract file to write."),
     method: str = typer.Option("bnn", help="bnn, mc_dropout, ensemble or cqr."),
-    preset: str = typer.Option("default", help="paper, default or fast (bnn: paper or fast)."),
+    preset: str = typer.Option(
+        "default", help="default, paper or fast (bnn paper = the paper's recipe exactly)."
+    ),
     state: str = typer.Option(
         "", help="Comma-separated state columns the contract covers (default: all x columns)."
     ),
+    split: str = typer.Option(
+        "",
+        help="Documented split of D: 'default' (test=0.1,cal=0.15,val=0.15, train the rest) or "
+        "e.g. 'test=0.1,cal=0.15,val=0.15'. Fits on train, monitors val, calibrates on cal and "
+        "reports the conformance on test. Without it: --cal-fraction.",
+    ),
+    card: Path | None = typer.Option(
+        None, "--card", help="Also write the JSON card (needs --split)."
+    ),
     cal_fraction: float = typer.Option(
-        0.2, help="Fraction held out for conformal calibration (0 = no calibration)."
+        0.2, help="Without --split: fraction held out for calibration (0 = no calibration)."
     ),
     confidence_level: float = typer.Option(0.9, help="Target coverage of the calibrated set."),
     epochs: int = typer.Option(0, help="Override the preset's number of epochs (0 = keep)."),
     seed: int = typer.Option(0, help="Seed for the split, the weights and the sample banks."),
 ) -> None:
-    """Fit a preimage perception contract on D, calibrate it, and save it."""
+    """Fit a preimage perception contract on D, calibrate it, and save it.
+
+    The shipped default contract is rebuilt from `percorr collect` output by the command in
+    its card (`percorr/data/contracts/default.json`, key "command") and in the README.
+    """
     from percorr.contracts import load_dataset, make_estimator, save_contract
     from percorr.rng import make_rng
 
     if not 0.0 <= cal_fraction < 1.0:
         fail(f"--cal-fraction must be in [0, 1), got {cal_fraction}")
+    if card is not None and not split:
+        fail("--card needs --split (the card reports the held-out conformance of the split)")
     ds = load_dataset(data)
     cols = parse_names(state)
     if cols:
         ds = ds.select_state(cols)
     overrides = {"epochs": epochs} if epochs > 0 else {}
+    if split:
+        _fit_split(ds, data, out, card, method, preset, split, confidence_level, overrides, seed)
+        return
     est = make_estimator(method, preset, **overrides)
     rng = make_rng(seed)
     if cal_fraction > 0:
@@ -48,6 +78,7 @@ def fit_ppc(
         f"x={list(ds.x_names)}" + (f" (+ e={list(ds.e_names)})" if ds.e_names else ""),
         err=True,
     )
+    _with_progress(est, f"fit {method}")
     est.fit(
         train.Y,
         train.X,
@@ -63,6 +94,101 @@ def fit_ppc(
         msg += f"; calibrated on {len(cal)} pairs, q = {est.quantile:.4g} std"
     save_contract(est, out)
     typer.echo(f"{msg}; wrote {out}")
+
+
+def _with_progress(est: object, label: str) -> None:
+    """Show training progress (epochs) on stderr through the estimator's epoch hook."""
+    from percorr.experiments.progress import Progress
+
+    total = int(est.config.epochs)  # type: ignore[attr-defined]
+    bar = Progress(total, label)
+
+    def hook(epoch: int, params: object) -> None:
+        if epoch == 0:
+            bar.__enter__()
+            return
+        bar.update(epoch)
+        if epoch == total:
+            bar.__exit__(None, None, None)
+
+    est.epoch_hook = hook  # type: ignore[attr-defined]
+
+
+def _fit_split(
+    ds: object,
+    data: Path,
+    out: Path,
+    card: Path | None,
+    method: str,
+    preset: str,
+    split: str,
+    confidence_level: float,
+    overrides: dict[str, int],
+    seed: int,
+) -> None:
+    from percorr.contracts import (
+        D_SPLIT,
+        ContractSplit,
+        PairDataset,
+        contract_card,
+        make_estimator,
+        save_contract,
+        split_dataset,
+    )
+    from percorr.contracts import fitting as fitting_mod
+
+    assert isinstance(ds, PairDataset)
+    spec = D_SPLIT if split == "default" else ContractSplit.parse(split)
+    parts = split_dataset(ds, spec, seed)
+    make_estimator(method, preset, **overrides)  # fail early on a bad method or preset
+    typer.echo(
+        f"fitting {method} ({preset}) on {len(parts.train)} pairs (val {len(parts.val)}, "
+        f"cal {len(parts.cal)}, test {len(parts.test)}): y={list(ds.y_names)} -> "
+        f"x={list(ds.x_names)}" + (f" (+ e={list(ds.e_names)})" if ds.e_names else ""),
+        err=True,
+    )
+    fitted = fitting_mod.fit_on_split(
+        parts,
+        method,
+        preset,
+        confidence_level=confidence_level,
+        overrides=overrides,
+        on_estimator=lambda est: _with_progress(est, f"fit {method}"),
+    )
+    est = fitted.estimator
+    save_contract(est, out)
+    rep = fitted.heldout
+    typer.echo(
+        f"trained in {est.fit_seconds:.1f} s (best validation epoch {est.best_epoch}); "
+        f"calibrated on {len(parts.cal)} pairs, q = {est.quantile:.4g} std; held-out test: "
+        f"{rep.summary()}; wrote {out}"
+    )
+    if card is not None:
+        split_arg = "default" if split == "default" else _split_text(spec)
+        cmd = (
+            f"percorr fit-ppc {data.name} --method {method} --preset {preset} "
+            f"--state {','.join(ds.x_names)} --split {split_arg} --seed {seed} "
+            f"--confidence-level {confidence_level:g}"
+            + (f" --epochs {overrides['epochs']}" if overrides else "")
+            + f" --out {out} --card {card}"
+        )
+        body = contract_card(
+            fitted,
+            name=out.stem,
+            data_name=data.name,
+            data_sha256=_sha256(data),
+            n_pairs=len(ds),
+            command=cmd,
+            file_sha256=_sha256(out),
+        )
+        card.parent.mkdir(parents=True, exist_ok=True)
+        card.write_text(json.dumps(body, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+        typer.echo(f"wrote {card}")
+
+
+def _split_text(spec: object) -> str:
+    d = spec.to_dict()  # type: ignore[attr-defined]
+    return f"test={d['test']:g},cal={d['cal']:g},val={d['val']:g}"
 
 
 @app.command("conformance")
@@ -142,3 +268,94 @@ def compare_ppc(
         md = out_dir / f"{stem}.md"
         if md.exists():
             typer.echo(md.read_text(encoding="utf-8"))
+
+
+def _dataset_label(path: Path) -> str:
+    """``test_W3.parquet`` -> ``W3``; other files by their stem."""
+    stem = path.stem
+    return stem[5:] if stem.startswith("test_") and len(stem) > 5 else stem
+
+
+@app.command("conformance-report")
+def conformance_report_cmd(
+    files: list[Path] = typer.Argument(None, help="Data sets (Parquet), e.g. test_W*.parquet."),
+    data: list[Path] = typer.Option(
+        [], "--data", help="A data set (repeatable; same as the positional arguments)."
+    ),
+    contract: str = typer.Option(
+        "default", help="A shipped contract (default, paper_bnn) or a contract file."
+    ),
+    heldout: Path | None = typer.Option(
+        None,
+        help="D itself: add its held-out test part (the split and seed of the contract's card; "
+        "D's hash must match the card).",
+    ),
+    out: Path = typer.Option(
+        Path("results/conformance/conformance"), help="Output stem: writes .csv and .md."
+    ),
+    raw: bool = typer.Option(False, "--raw", help="Use the uncalibrated hull."),
+) -> None:
+    """Coverage (Clopper-Pearson 95%) overall and per state column, and mean set widths."""
+    from percorr.contracts import (
+        SHIPPED_CONTRACTS,
+        ContractSplit,
+        load_contract,
+        load_contract_card,
+        load_dataset,
+        load_default_contract,
+        split_dataset,
+    )
+    from percorr.experiments.conformance_report import conformance_report
+
+    paths = [*data, *(files or [])]
+    if not paths and heldout is None:
+        fail("give at least one data set (or --heldout D.parquet)")
+    if contract in SHIPPED_CONTRACTS:
+        est = load_default_contract(contract)
+        card: dict[str, object] | None = load_contract_card(contract)
+    else:
+        est = load_contract(Path(contract))
+        card_path = Path(contract).with_suffix(".json")
+        card = json.loads(card_path.read_text(encoding="utf-8")) if card_path.is_file() else None
+    if raw is False and est.quantile is None:
+        fail("the contract is not calibrated; pass --raw")
+    sets = {}
+    if heldout is not None:
+        if card is None:
+            fail("--heldout needs the contract's card (its split and seed)")
+        assert card is not None
+        if card.get("data_sha256") != _sha256(heldout):
+            fail(
+                f"{heldout} is not the D this contract was fitted on (sha256 differs from its "
+                "card): its 'held-out' pairs would not be held out"
+            )
+        sp = card["split"]
+        assert isinstance(sp, dict)
+        spec = ContractSplit(test=sp["test"], cal=sp["cal"], val=sp["val"])
+        ds = load_dataset(heldout).select_state(est.x_names)
+        sets["D (held-out test)"] = split_dataset(ds, spec, int(sp["seed"])).test
+    for p in paths:
+        label = _dataset_label(p)
+        if label in sets:
+            fail(f"two data sets are both named {label!r}")
+        sets[label] = load_dataset(p)
+    level = est.confidence_level
+    name = contract if contract in SHIPPED_CONTRACTS else Path(contract).name
+    rows = conformance_report(
+        est,
+        sets,
+        out,
+        title=f"Conformance of contract {name} ({est.kind}, "
+        + ("raw hull" if raw else f"calibrated to {level}")
+        + ")",
+        notes="Coverage: the true state inside the set (all columns, then each column alone), "
+        "with a Clopper-Pearson 95 % interval. Width: mean box side in state units (rad, m); "
+        "d_F sides opened at the 100 m cap (the set reaches 1000 m, 'possibly out of view') "
+        "are counted apart: the width shown is over the sets not opened, with the share "
+        "opened in brackets.",
+        calibrated=not raw,
+    )
+    from percorr.experiments.conformance_report import markdown_table
+
+    typer.echo(markdown_table(rows))
+    typer.echo(f"wrote {out.with_suffix('.csv')} and {out.with_suffix('.md')}")

@@ -27,16 +27,37 @@ from percorr.contracts.estimators import (
     make_estimator,
 )
 from percorr.contracts.exact import BoundedErrorContract
+from percorr.contracts.fitting import (
+    D_SPLIT,
+    ContractSplit,
+    FittedContract,
+    SplitParts,
+    contract_card,
+    fit_on_split,
+    split_dataset,
+)
 from percorr.contracts.grid_invariant import GridInvariantSet, load_invariant_set
 from percorr.contracts.invariant import BoxInvariantSet, InvariantSet
-from percorr.contracts.io import load_contract, save_contract
+from percorr.contracts.io import (
+    SHIPPED_CONTRACTS,
+    load_contract,
+    load_contract_card,
+    load_default_contract,
+    save_contract,
+    shipped_contract_path,
+)
+from percorr.contracts.report import ConformanceRow, conformance_rows
 from percorr.contracts.risk import PAPER_RISK_WEIGHTS, VEHICLE_LENGTH, RiskFunction
 from percorr.contracts.sets import SampleSet
 from percorr.contracts.synthetic import make_synthetic_dataset
+from percorr.contracts.transform import DISTANCE_CAP, ContractTransform
 
 __all__ = [
+    "DISTANCE_CAP",
+    "D_SPLIT",
     "ESTIMATORS",
     "PAPER_RISK_WEIGHTS",
+    "SHIPPED_CONTRACTS",
     "VEHICLE_LENGTH",
     "BNNConfig",
     "BNNEstimator",
@@ -45,10 +66,14 @@ __all__ = [
     "CQRConfig",
     "CQREstimator",
     "ConformanceReport",
+    "ConformanceRow",
     "Contract",
+    "ContractSplit",
+    "ContractTransform",
     "Correction",
     "DeepEnsembleConfig",
     "DeepEnsembleEstimator",
+    "FittedContract",
     "GridInvariantSet",
     "InvariantSet",
     "MCDropoutConfig",
@@ -58,15 +83,23 @@ __all__ = [
     "RiskFunction",
     "RuntimeCorrector",
     "SampleSet",
+    "SplitParts",
     "box_score",
     "clopper_pearson",
     "conformal_quantile",
     "conformance",
+    "conformance_rows",
+    "contract_card",
     "correct",
+    "fit_on_split",
     "load_contract",
+    "load_contract_card",
     "load_dataset",
+    "load_default_contract",
     "load_invariant_set",
     "make_estimator",
     "make_synthetic_dataset",
     "save_contract",
+    "shipped_contract_path",
+    "split_dataset",
 ]

@@ -60,6 +60,24 @@ def _views(flat: torch.Tensor, lay: Layout) -> list[tuple[torch.Tensor, torch.Te
     ]
 
 
+@dataclass
+class TrainLog:
+    """What :func:`minibatch_train` records.
+
+    Attributes:
+        train: mean training loss per epoch.
+        val: ``(epoch, loss)`` of the validation monitor, every ``val_every`` epochs (1-based
+            epoch numbers; empty without a monitor).
+        best_epoch: epoch of the lowest validation loss (``0`` without a monitor).
+        restored: whether the parameters were reset to that epoch at the end (``keep_best``).
+    """
+
+    train: list[float]
+    val: list[tuple[int, float]]
+    best_epoch: int = 0
+    restored: bool = False
+
+
 def minibatch_train(
     params: list[torch.Tensor],
     loss_fn: Callable[[torch.Tensor], torch.Tensor],
@@ -69,23 +87,51 @@ def minibatch_train(
     lr: float,
     gen: torch.Generator,
     members: int = 0,
-) -> list[float]:
-    """Adam over ``epochs`` passes of shuffled minibatches; returns the mean loss per epoch.
+    *,
+    val_fn: Callable[[], float] | None = None,
+    val_every: int = 10,
+    keep_best: bool = False,
+    on_epoch: Callable[[int], None] | None = None,
+) -> TrainLog:
+    """Adam over ``epochs`` passes of shuffled minibatches.
 
     Runs on one torch thread (restored afterwards).
 
     ``loss_fn(idx)`` gets ``(b,) int64`` row indices (or ``(members, b)`` when ``members > 0``,
-    one independent shuffle per ensemble member).
+    one independent shuffle per ensemble member). ``val_fn()`` (optional) returns a validation
+    loss; it is called after every ``val_every``-th epoch and after the last, must not draw from
+    ``gen`` (so monitoring leaves training bit for bit unchanged), and with ``keep_best`` the
+    parameters are put back to their values at the lowest validation loss at the end.
+    ``on_epoch(epoch)`` (optional, diagnostics) is called once before training (epoch 0) and
+    after every epoch.
     """
     opt = torch.optim.Adam(params, lr=lr, fused=True)
-    history: list[float] = []
+    log = TrainLog([], [])
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny layers: more threads only add synchronisation
     try:
-        _epochs(opt, loss_fn, n, epochs, batch_size, gen, members, history)
+        best = _epochs(
+            opt,
+            loss_fn,
+            n,
+            epochs,
+            batch_size,
+            gen,
+            members,
+            log,
+            params,
+            val_fn,
+            val_every,
+            on_epoch,
+        )
     finally:
         torch.set_num_threads(threads)
-    return history
+    if keep_best and best is not None:
+        with torch.no_grad():
+            for p, b in zip(params, best, strict=True):
+                p.copy_(b)
+        log.restored = True
+    return log
 
 
 def _epochs(
@@ -96,9 +142,19 @@ def _epochs(
     batch_size: int,
     gen: torch.Generator,
     members: int,
-    history: list[float],
-) -> None:
-    for _ in range(epochs):
+    log: TrainLog,
+    params: list[torch.Tensor],
+    val_fn: Callable[[], float] | None,
+    val_every: int,
+    on_epoch: Callable[[int], None] | None,
+) -> list[torch.Tensor] | None:
+    """The epoch loop; returns the parameters at the lowest validation loss (or ``None``)."""
+    best = math.inf
+    snapshot: list[torch.Tensor] | None = None
+    if on_epoch is not None:
+        with torch.no_grad():
+            on_epoch(0)
+    for epoch in range(1, epochs + 1):
         if members:
             perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(members)])
         else:
@@ -113,7 +169,19 @@ def _epochs(
             opt.step()
             total += float(loss.detach())
             steps += 1
-        history.append(total / max(steps, 1))
+        log.train.append(total / max(steps, 1))
+        if val_fn is not None and (epoch % val_every == 0 or epoch == epochs):
+            with torch.no_grad():
+                v = float(val_fn())
+            log.val.append((epoch, v))
+            if v < best:  # NaN never counts as an improvement
+                best = v
+                log.best_epoch = epoch
+                snapshot = [p.detach().clone() for p in params]
+        if on_epoch is not None:
+            with torch.no_grad():
+                on_epoch(epoch)
+    return snapshot
 
 
 # ---------------------------------------------------------------------------------------------
@@ -151,6 +219,22 @@ def gaussian_kl_mean(mu: torch.Tensor, log_sigma: torch.Tensor, prior_sigma: flo
     return (
         lp - log_sigma + (torch.exp(2.0 * log_sigma) + mu * mu) / (2.0 * prior_sigma**2) - 0.5
     ).mean()
+
+
+def gaussian_kl_sum(mu: torch.Tensor, log_sigma: torch.Tensor, prior_sigma: float) -> torch.Tensor:
+    """``KL(q || p)`` summed over parameters (the KL of the whole mean-field posterior)."""
+    return gaussian_kl_mean(mu, log_sigma, prior_sigma) * mu.numel()
+
+
+def gaussian_nll(out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Heteroscedastic Gaussian NLL (constant dropped), summed over columns, mean over rows.
+
+    ``out (b, 2d)`` holds the means in its first ``d`` columns and the raw variances (through
+    softplus, plus ``1e-6``) in the last ``d``; ``target (b, d)``.
+    """
+    d = target.shape[-1]
+    mean, var = out[..., :d], torch.nn.functional.softplus(out[..., d:]) + 1e-6
+    return (0.5 * (torch.log(var) + (target - mean) ** 2 / var)).sum(dim=-1).mean()
 
 
 VARIANCE_FLOOR = 1e-20  # weight variances below this are treated as 0 at run time

@@ -22,8 +22,9 @@ import numpy as np
 from scipy import stats
 
 from percorr.contracts.sets import SampleSet
+from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError
-from percorr.types import FloatArray
+from percorr.types import FloatArray, IntArray
 
 __all__ = [
     "ConformanceReport",
@@ -77,9 +78,17 @@ class ConformanceReport:
         n: number of pairs; k: pairs whose true state is inside the box (all columns).
         coverage: ``k / n``; ci_low, ci_high: Clopper-Pearson 95% interval of it.
         per_dim: ``(D,)`` coverage of each column alone.
+        per_dim_k: ``(D,)`` pairs covered in each column alone.
         mean_size: mean of :meth:`SampleSet.size` (std units).
-        mean_width: ``(D,)`` mean box side per column, state units.
+        mean_width: ``(D,)`` mean box side per column, state units (opened sides included, at
+            their opened value).
         names: column names.
+        open_share: ``(D,)`` share of sets whose upper face was opened at a target cap (see
+            :mod:`percorr.contracts.transform`; zeros without a transform).
+        mean_width_bounded: ``(D,)`` mean side over the sets not opened in that column (NaN if
+            every set is open there).
+        mean_size_capped: mean geometric-mean side (std units) with opened sides measured only up
+            to the cap: a size that is comparable between contracts sharing a transform.
     """
 
     n: int
@@ -91,6 +100,10 @@ class ConformanceReport:
     mean_size: float
     mean_width: FloatArray
     names: tuple[str, ...]
+    per_dim_k: IntArray
+    open_share: FloatArray
+    mean_width_bounded: FloatArray
+    mean_size_capped: float
 
     def summary(self) -> str:
         """One line: ``coverage 0.912 [0.893, 0.929] (912/1000), mean size 0.41 std``."""
@@ -100,8 +113,14 @@ class ConformanceReport:
         )
 
 
-def conformance(pset: SampleSet, X: FloatArray) -> ConformanceReport:
-    """Conformance of predicted sets ``pset`` (B sets) against true states ``X (B, D)``."""
+def conformance(
+    pset: SampleSet, X: FloatArray, *, transform: ContractTransform | None = None
+) -> ConformanceReport:
+    """Conformance of predicted sets ``pset`` (B sets) against true states ``X (B, D)``.
+
+    ``transform`` (the contract's, optional) tells which upper faces were opened at a target cap,
+    for ``open_share``, ``mean_width_bounded`` and ``mean_size_capped``.
+    """
     X = np.asarray(X, dtype=np.float64)
     if X.shape != pset.lower.shape:
         raise ConfigError(f"true states have shape {X.shape}, sets expect {pset.lower.shape}")
@@ -109,6 +128,18 @@ def conformance(pset: SampleSet, X: FloatArray) -> ConformanceReport:
     inside = inside_dim.all(axis=1)
     n, k = int(inside.size), int(inside.sum())
     lo, hi = clopper_pearson(k, n)
+    widths = pset.widths()
+    if transform is not None and transform.target_caps:
+        caps = transform.target_caps_vector(pset.names)
+        opened = np.isfinite(caps) & (pset.upper >= transform.sentinel)
+        capped = np.maximum(np.minimum(pset.upper, caps) - pset.lower, 0.0)
+    else:
+        opened = np.zeros(widths.shape, dtype=bool)
+        capped = widths
+    shut = ~opened
+    with np.errstate(invalid="ignore"):
+        bounded = np.where(shut, widths, 0.0).sum(axis=0) / shut.sum(axis=0)
+    size_capped = np.exp(np.mean(np.log(np.maximum(capped / pset.scale, 1e-300)), axis=-1))
     return ConformanceReport(
         n=n,
         k=k,
@@ -117,6 +148,10 @@ def conformance(pset: SampleSet, X: FloatArray) -> ConformanceReport:
         ci_high=hi,
         per_dim=inside_dim.mean(axis=0),
         mean_size=float(pset.size().mean()),
-        mean_width=pset.widths().mean(axis=0),
+        mean_width=widths.mean(axis=0),
         names=pset.names,
+        per_dim_k=inside_dim.sum(axis=0).astype(np.int64),
+        open_share=opened.mean(axis=0),
+        mean_width_bounded=np.asarray(bounded, dtype=np.float64),
+        mean_size_capped=float(size_capped.mean()),
     )

@@ -9,16 +9,25 @@ states and the box hull around them. The lifecycle (after MAPIE)::
     pset = est.predict_set(Y_test)                            # SampleSet, calibrated box
     raw = est.predict_set(Y_test, calibrated=False)           # the uncalibrated hull
 
-Calls out of order raise :class:`~percorr.errors.NotFittedError`. All arithmetic is done in
-normalised units (training mean and standard deviation per column); ``fit`` is the only step that
-draws random numbers (weights, shuffles and the frozen noise banks used for prediction), so
-``conformalize`` and ``predict_set`` are deterministic functions of their inputs.
+Calls out of order raise :class:`~percorr.errors.NotFittedError`. Every estimator carries a
+:class:`~percorr.contracts.transform.ContractTransform` (capped "no lead" distance plus a seen
+flag on the input, capped true gap on the target; chosen by column name unless given), applied
+inside ``fit``, ``conformalize`` and ``predict_set``: callers pass raw y and raw x. All
+arithmetic is done in normalised units (training mean and standard deviation per feature and per
+target column); ``fit`` is the only step that draws random numbers (weights, shuffles and the
+frozen noise banks used for prediction), so ``conformalize`` and ``predict_set`` are
+deterministic functions of their inputs. ``fit(..., validation=(Y_val, X_val, E_val))`` records
+a validation loss every 10 epochs (``val_loss``) and, for presets with ``keep_best``, keeps the
+weights of the epoch with the lowest one.
 
 Estimators:
 
-* :class:`BNNEstimator` - mean-field Gaussian Bayesian MLP, prior ``N(0, prior_sigma^2)``, loss
-  = MSE + ``kl_weight`` * mean KL (the torchbnn recipe the paper uses), outputs x and e; samples
-  by local reparameterisation with a frozen noise bank (one batched pass for N samples).
+* :class:`BNNEstimator` - mean-field Gaussian Bayesian MLP, prior ``N(0, prior_sigma^2)``, outputs
+  x and e; samples by local reparameterisation with a frozen noise bank (one batched pass for N
+  samples). Preset ``paper`` is the paper's recipe as torchbnn runs it (loss = MSE +
+  ``kl_weight`` * per-parameter mean KL, posterior std initialised at the prior's 0.3); preset
+  ``default`` is a variational-inference recipe that trains (posterior std initialised small,
+  Gaussian likelihood, KL scaled by 1/n as in the ELBO, predicted noise added to the samples).
 * :class:`MCDropoutEstimator` - MLP with dropout kept on at prediction (frozen masks).
 * :class:`DeepEnsembleEstimator` - M MLPs with Gaussian (mean, variance) heads; samples drawn
   from the equal-weight mixture with a frozen standard-normal bank.
@@ -32,7 +41,7 @@ import dataclasses
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
@@ -42,6 +51,7 @@ import torch
 from percorr.contracts import _nets
 from percorr.contracts.conformal import box_score, conformal_quantile
 from percorr.contracts.sets import SampleSet
+from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError, NotFittedError
 from percorr.types import FloatArray
 
@@ -71,18 +81,35 @@ def _check_common(hidden: tuple[int, ...], lr: float, epochs: int, batch: int, n
         raise ConfigError(f"n_samples must be >= 2, got {n}")
 
 
+BNN_LIKELIHOODS = ("mse", "gaussian")
+BNN_KL_SCALINGS = ("mean", "elbo")
+
+
 @dataclass(frozen=True)
 class BNNConfig:
-    """Bayesian MLP hyper-parameters (``paper`` preset = the paper's network)."""
+    """Bayesian MLP hyper-parameters (defaults = the ``paper`` preset, the paper's network).
+
+    ``likelihood``: ``"mse"`` - data term is the mean squared error over the normalised outputs
+    and a sample is the network's output (the paper); ``"gaussian"`` - the network also outputs
+    a variance per column, the data term is the Gaussian NLL (summed over columns), and a sample
+    is the output mean plus that noise (frozen standard-normal bank).
+    ``kl_scaling``: ``"mean"`` - ``kl_weight`` times the KL averaged over parameters (torchbnn's
+    ``BKLLoss(reduction="mean")``); ``"elbo"`` - ``kl_weight`` times the summed KL divided by the
+    number of training pairs (the per-pair negative ELBO when ``kl_weight = 1``).
+    """
 
     hidden: tuple[int, ...] = (32, 128, 16)  # hidden layer widths
     prior_sigma: float = 0.3  # [-] prior std of every weight and bias (normalised units)
     lr: float = 0.01  # Adam learning rate
     epochs: int = 3000
     batch_size: int = 32
-    kl_weight: float = 0.01  # weight of the per-parameter mean KL term
+    kl_weight: float = 0.01  # weight of the KL term (see kl_scaling)
     n_samples: int = 100  # N, samples per observation
     predict_env: bool = True  # also regress the environment columns e (as the paper)
+    init_sigma: float | None = None  # [-] initial posterior std; None = prior_sigma (torchbnn)
+    kl_scaling: str = "mean"  # "mean" or "elbo"
+    likelihood: str = "mse"  # "mse" or "gaussian"
+    keep_best: bool = False  # keep the weights of the best validation epoch
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -91,6 +118,16 @@ class BNNConfig:
             raise ConfigError(f"prior_sigma must be positive, got {self.prior_sigma}")
         if self.kl_weight < 0:
             raise ConfigError(f"kl_weight must be >= 0, got {self.kl_weight}")
+        if self.init_sigma is not None and not self.init_sigma > 0:
+            raise ConfigError(f"init_sigma must be positive or None, got {self.init_sigma}")
+        if self.kl_scaling not in BNN_KL_SCALINGS:
+            raise ConfigError(
+                f"kl_scaling must be one of {BNN_KL_SCALINGS}, got {self.kl_scaling!r}"
+            )
+        if self.likelihood not in BNN_LIKELIHOODS:
+            raise ConfigError(
+                f"likelihood must be one of {BNN_LIKELIHOODS}, got {self.likelihood!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -103,6 +140,7 @@ class MCDropoutConfig:
     epochs: int = 300
     batch_size: int = 32
     n_samples: int = 100
+    keep_best: bool = False  # keep the weights of the best validation epoch
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -121,6 +159,7 @@ class DeepEnsembleConfig:
     epochs: int = 300
     batch_size: int = 32
     n_samples: int = 100
+    keep_best: bool = False  # keep the weights of the best validation epoch
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -143,6 +182,7 @@ class CQRConfig:
     epochs: int = 300
     batch_size: int = 32
     n_samples: int = 100
+    keep_best: bool = False  # keep the weights of the best validation epoch
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -154,10 +194,29 @@ class CQRConfig:
 _FAST = {"hidden": (32, 32), "epochs": 30, "batch_size": 64}
 # Presets of the baseline estimators: "paper" trains them with the BNN preset's budget.
 _BASELINE_PRESETS: dict[str, dict[str, Any]] = {
-    "default": {},
+    "default": {"keep_best": True},
     "paper": {"epochs": 3000, "lr": 0.01},
     "fast": dict(_FAST),
 }
+# The BNN presets. "paper": the paper's network and recipe (the config defaults), whatever it
+# does. "default": the same network trained as variational inference usually is (Blundell et al.
+# 2015): posterior std initialised small, so early weight noise does not swamp the signal; KL
+# summed and divided by n (the ELBO) next to a Gaussian likelihood that also learns the noise
+# level; lr 1e-3; the best validation epoch kept. See benchmarks/bnn_collapse.md.
+_BNN_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "default": {
+        "init_sigma": 1e-3,
+        "kl_scaling": "elbo",
+        "kl_weight": 1.0,
+        "likelihood": "gaussian",
+        "lr": 1e-3,
+        "epochs": 500,
+        "keep_best": True,
+    },
+    "fast": dict(_FAST),
+}
+VALIDATION_EVERY = 10  # [epochs] between validation-loss evaluations
 
 
 def _norm(a: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -202,6 +261,18 @@ class PPCEstimator(ABC):
         self.confidence_level: float | None = None
         self.fit_seconds = 0.0
         self.train_loss: list[float] = []
+        self.val_loss: list[tuple[int, float]] = []
+        self.best_epoch = 0
+        self.transform = ContractTransform.identity()
+        # Progress and diagnostics: called before training (epoch 0) and after every epoch with
+        # (epoch, the live parameter tensors; for the BNN [mu, log_sigma]). Read, do not modify.
+        self.epoch_hook: Callable[[int, list[torch.Tensor]], None] | None = None
+
+    def _on_epoch(self, params: list[torch.Tensor]) -> Callable[[int], None] | None:
+        hook = self.epoch_hook
+        if hook is None:
+            return None
+        return lambda epoch: hook(epoch, params)
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
@@ -223,12 +294,18 @@ class PPCEstimator(ABC):
         y_names: Sequence[str] | None = None,
         x_names: Sequence[str] | None = None,
         e_names: Sequence[str] | None = None,
+        transform: ContractTransform | None = None,
+        validation: tuple[FloatArray, FloatArray, FloatArray | None] | None = None,
     ) -> Self:
         """Train on pairs ``Y (n, dy)`` -> ``X (n, dx)`` (and environment ``E (n, de)``).
 
         ``E`` is an extra regression target of the BNN (``predict_env``); the other estimators
         ignore it. ``rng`` draws the initial weights, the shuffles and the frozen noise banks.
-        Returns ``self``. Resets any previous calibration.
+        ``transform``: the input/target maps stored with the contract (default:
+        :meth:`ContractTransform.auto` for the column names). ``validation``: optional
+        ``(Y_val, X_val, E_val)`` pairs, monitored every 10 epochs (``val_loss``) and used to keep
+        the best epoch when the config says ``keep_best``. Returns ``self``. Resets any previous
+        calibration.
         """
         Y = _as_float_2d(Y, "Y")
         X = _as_float_2d(X, "X")
@@ -256,21 +333,56 @@ class PPCEstimator(ABC):
         ):
             if len(names) != arr.shape[1]:
                 raise ConfigError(f"{len(names)} {role} names for {arr.shape[1]} columns")
-        self.y_mean, self.y_std = _norm(Y)
-        self.x_mean, self.x_std = _norm(X)
+        tf = (
+            transform
+            if transform is not None
+            else ContractTransform.auto(self.y_names, self.x_names)
+        )
+        tf.check(self.y_names, self.x_names)
+        self.transform = tf
+        self.feature_names = tf.feature_names(self.y_names)
+        F = tf.features(Y, self.y_names)
+        T = tf.target(X, self.x_names)
+        self.y_mean, self.y_std = _norm(F)
+        self.x_mean, self.x_std = _norm(T)
         self.e_mean, self.e_std = _norm(E) if E.shape[1] else (np.zeros(0), np.zeros(0))
+        val = None if validation is None else self._normalised_validation(validation)
         gen = _torch_gen(rng)
         t0 = time.perf_counter()
-        yn = torch.from_numpy(((Y - self.y_mean) / self.y_std).astype(np.float32))
-        xn = torch.from_numpy(((X - self.x_mean) / self.x_std).astype(np.float32))
+        yn = torch.from_numpy(((F - self.y_mean) / self.y_std).astype(np.float32))
+        xn = torch.from_numpy(((T - self.x_mean) / self.x_std).astype(np.float32))
         en = torch.from_numpy(((E - self.e_mean) / self.e_std).astype(np.float32))
-        self.train_loss = self._train(yn, xn, en, gen)
+        log = self._train(yn, xn, en, gen, val)
         self.fit_seconds = time.perf_counter() - t0
+        self.train_loss, self.val_loss, self.best_epoch = log.train, log.val, log.best_epoch
         self._freeze(rng)
         self._fitted = True
         self._q = None
         self.confidence_level = None
         return self
+
+    def _normalised_validation(
+        self, validation: tuple[FloatArray, FloatArray, FloatArray | None]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        Yv, Xv, Ev = validation
+        Yv = _as_float_2d(Yv, "Y_val", len(self.y_names))
+        Xv = _as_float_2d(Xv, "X_val", len(self.x_names))
+        m = Yv.shape[0]
+        Ev = np.zeros((m, 0)) if Ev is None else _as_float_2d(Ev, "E_val", len(self.e_names))
+        if Xv.shape[0] != m or Ev.shape[0] != m or m < 1:
+            raise ConfigError("validation Y, X and E need the same number (>= 1) of rows")
+        fv = (self.transform.features(Yv, self.y_names) - self.y_mean) / self.y_std
+        tv = (self.transform.target(Xv, self.x_names) - self.x_mean) / self.x_std
+        ev = (Ev - self.e_mean) / self.e_std if Ev.shape[1] else Ev
+        return tuple(torch.from_numpy(a.astype(np.float32)) for a in (fv, tv, ev))  # type: ignore[return-value]
+
+    def features(self, Y: FloatArray) -> FloatArray:
+        """``(B, dy)`` raw observations -> ``(B, dy')`` normalised network inputs."""
+        self._require_fit("features")
+        Y = np.asarray(Y, dtype=np.float64)
+        if Y.ndim != 2 or Y.shape[1] != len(self.y_names):
+            raise ConfigError(f"Y must have shape (B, {len(self.y_names)}), got {Y.shape}")
+        return np.asarray((self.transform.features(Y, self.y_names) - self.y_mean) / self.y_std)
 
     def conformalize(
         self, Y_cal: FloatArray, X_cal: FloatArray, *, confidence_level: float = 0.9
@@ -279,15 +391,17 @@ class PPCEstimator(ABC):
 
         Sets the signed inflation ``q`` (normalisation units; negative shrinks an over-wide hull)
         so that the held-out coverage of the box is at least ``confidence_level`` for data
-        exchangeable with ``(Y_cal, X_cal)``.
+        exchangeable with ``(Y_cal, X_cal)``. Scores are computed on the (capped) target; see
+        :mod:`percorr.contracts.transform` for why this covers the true state as well.
         """
         self._require_fit("conformalize")
         Y_cal = _as_float_2d(Y_cal, "Y_cal", len(self.y_names))
         X_cal = _as_float_2d(X_cal, "X_cal", len(self.x_names))
         if X_cal.shape[0] != Y_cal.shape[0]:
             raise ConfigError("Y_cal and X_cal need the same number of rows")
-        _, lo, hi = self._raw((Y_cal - self.y_mean) / self.y_std)
-        scores = box_score(lo, hi, (X_cal - self.x_mean) / self.x_std, np.ones(len(self.x_names)))
+        _, lo, hi = self._raw(self.features(Y_cal))
+        tn = (self.transform.target(X_cal, self.x_names) - self.x_mean) / self.x_std
+        scores = box_score(lo, hi, tn, np.ones(len(self.x_names)))
         self._q = conformal_quantile(scores, confidence_level)
         self.confidence_level = float(confidence_level)
         return self
@@ -296,9 +410,13 @@ class PPCEstimator(ABC):
         """The sets ``M^-1(y)`` for observations ``Y (B, dy)``.
 
         Args:
-            Y: ``(B, dy)`` observations, same columns as at ``fit``.
+            Y: ``(B, dy)`` raw observations, same columns as at ``fit`` (the transform is applied
+                here).
             calibrated: move the box faces by the conformal quantile (needs :meth:`conformalize`);
                 ``False`` returns the raw hull.
+
+        Upper faces of capped state columns at or above their cap are opened to the transform's
+        sentinel, 1000 m for ``d_F`` (see :mod:`percorr.contracts.transform`).
         """
         self._require_fit("predict_set")
         if calibrated and self._q is None:
@@ -306,16 +424,13 @@ class PPCEstimator(ABC):
                 "predict_set(calibrated=True) needs conformalize() first "
                 "(or pass calibrated=False for the raw hull)"
             )
-        Y = np.asarray(Y, dtype=np.float64)
-        if Y.ndim != 2 or Y.shape[1] != self.y_mean.shape[0]:
-            raise ConfigError(f"Y must have shape (B, {self.y_mean.shape[0]}), got {Y.shape}")
-        s, lo, hi = self._raw((Y - self.y_mean) / self.y_std)
+        s, lo, hi = self._raw(self.features(Y))
         q = float(self._q) if calibrated and self._q is not None else 0.0
         sd, mu = self.x_std, self.x_mean
         return SampleSet(
             samples=s * sd + mu,
             lower=(lo - q) * sd + mu,
-            upper=(hi + q) * sd + mu,
+            upper=self.transform.open_upper((hi + q) * sd + mu, self.x_names),
             names=self.x_names,
             scale=sd,
             quantile=q,
@@ -345,6 +460,10 @@ class PPCEstimator(ABC):
         self.y_names = tuple(meta["y_names"])
         self.x_names = tuple(meta["x_names"])
         self.e_names = tuple(meta["e_names"])
+        self.transform = ContractTransform.from_dict(meta.get("transform", {}))
+        self.transform.check(self.y_names, self.x_names)
+        self.feature_names = self.transform.feature_names(self.y_names)
+        self.best_epoch = int(meta.get("best_epoch", 0))
         for k in ("y_mean", "y_std", "x_mean", "x_std", "e_mean", "e_std"):
             setattr(self, k, np.asarray(tensors[k], dtype=np.float64))
         self._q = meta["quantile"]
@@ -366,9 +485,15 @@ class PPCEstimator(ABC):
     # -- hooks -----------------------------------------------------------------------------
     @abstractmethod
     def _train(
-        self, yn: torch.Tensor, xn: torch.Tensor, en: torch.Tensor, gen: torch.Generator
-    ) -> list[float]:
-        """Train on normalised float32 tensors; return the loss per epoch."""
+        self,
+        yn: torch.Tensor,
+        xn: torch.Tensor,
+        en: torch.Tensor,
+        gen: torch.Generator,
+        val: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+    ) -> _nets.TrainLog:
+        """Train on normalised float32 tensors (``val``: normalised validation features, target
+        and environment, or ``None``); return the training log."""
 
     @abstractmethod
     def _freeze(self, rng: np.random.Generator) -> None:
@@ -392,6 +517,31 @@ def _hull(samples: np.ndarray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return s, s.min(axis=1), s.max(axis=1)
 
 
+def _train_flat(
+    flat: torch.Tensor,
+    loss_fn: Any,
+    n: int,
+    c: Any,
+    gen: torch.Generator,
+    val_fn: Any,
+    on_epoch: Callable[[int], None] | None,
+) -> _nets.TrainLog:
+    """:func:`_nets.minibatch_train` on one flat parameter vector with a config's budget."""
+    return _nets.minibatch_train(
+        [flat],
+        loss_fn,
+        n,
+        c.epochs,
+        c.batch_size,
+        c.lr,
+        gen,
+        val_fn=val_fn,
+        val_every=VALIDATION_EVERY,
+        keep_best=c.keep_best,
+        on_epoch=on_epoch,
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 
 
@@ -400,56 +550,123 @@ class BNNEstimator(PPCEstimator):
 
     kind = "bnn"
     config_cls = BNNConfig
-    presets: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "fast": dict(_FAST)}
+    presets: ClassVar[dict[str, dict[str, Any]]] = _BNN_PRESETS
+
+    @property
+    def _gaussian(self) -> bool:
+        return bool(self.config.likelihood == "gaussian")
 
     def _sizes(self) -> list[int]:
         out = len(self.x_names) + (len(self.e_names) if self.config.predict_env else 0)
-        return [len(self.y_names), *self.config.hidden, out]
+        if self._gaussian:
+            out *= 2  # a mean and a raw variance per output column
+        return [len(self.feature_names), *self.config.hidden, out]
+
+    def _data_term(self, out: torch.Tensor, xn: torch.Tensor, en: torch.Tensor) -> torch.Tensor:
+        """MSE (paper) or Gaussian NLL of one pass; output layout ``[x (, var x), e (, var e)]``."""
+        c: BNNConfig = self.config
+        if not self._gaussian:
+            target = torch.cat([xn, en], dim=1) if c.predict_env else xn
+            return torch.nn.functional.mse_loss(out, target)
+        dx = xn.shape[1]
+        nll = _nets.gaussian_nll(out[:, : 2 * dx], xn)
+        if c.predict_env and en.shape[1]:
+            nll = nll + _nets.gaussian_nll(out[:, 2 * dx :], en)
+        return nll
 
     def _train(
-        self, yn: torch.Tensor, xn: torch.Tensor, en: torch.Tensor, gen: torch.Generator
-    ) -> list[float]:
+        self,
+        yn: torch.Tensor,
+        xn: torch.Tensor,
+        en: torch.Tensor,
+        gen: torch.Generator,
+        val: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+    ) -> _nets.TrainLog:
         c: BNNConfig = self.config
-        target = torch.cat([xn, en], dim=1) if c.predict_env else xn
         lay, total = _nets.layout(self._sizes())
         mu = _nets.init_flat(lay, total, gen).requires_grad_()
-        log_sigma = torch.full((total,), math.log(c.prior_sigma)).requires_grad_()
+        s0 = c.prior_sigma if c.init_sigma is None else c.init_sigma
+        log_sigma = torch.full((total,), math.log(s0)).requires_grad_()
+        n = yn.shape[0]
+
+        def kl() -> torch.Tensor:
+            if c.kl_scaling == "elbo":
+                return _nets.gaussian_kl_sum(mu, log_sigma, c.prior_sigma) / n
+            return _nets.gaussian_kl_mean(mu, log_sigma, c.prior_sigma)
 
         def loss_fn(idx: torch.Tensor) -> torch.Tensor:
             out = _nets.bnn_forward_torch(yn[idx], mu, log_sigma, lay, gen)
-            mse = torch.nn.functional.mse_loss(out, target[idx])
-            return mse + c.kl_weight * _nets.gaussian_kl_mean(mu, log_sigma, c.prior_sigma)
+            return self._data_term(out, xn[idx], en[idx]) + c.kl_weight * kl()
 
-        hist = _nets.minibatch_train(
-            [mu, log_sigma], loss_fn, yn.shape[0], c.epochs, c.batch_size, c.lr, gen
+        val_fn = None
+        if val is not None:
+            fv, tv, ev = val
+
+            def val_fn() -> float:  # one pass with its own fixed noise: training RNG untouched
+                vgen = torch.Generator().manual_seed(0)
+                out = _nets.bnn_forward_torch(fv, mu, log_sigma, lay, vgen)
+                return float(self._data_term(out, tv, ev))
+
+        log = _nets.minibatch_train(
+            [mu, log_sigma],
+            loss_fn,
+            n,
+            c.epochs,
+            c.batch_size,
+            c.lr,
+            gen,
+            val_fn=val_fn,
+            val_every=VALIDATION_EVERY,
+            keep_best=c.keep_best,
+            on_epoch=self._on_epoch([mu, log_sigma]),
         )
         self._mu = mu.detach().numpy().astype(np.float64)
         self._log_sigma = log_sigma.detach().numpy().astype(np.float64)
-        return hist
+        return log
 
     def _freeze(self, rng: np.random.Generator) -> None:
         widths = self._sizes()[1:]
         self._eps = [rng.standard_normal((self.n_samples, w)) for w in widths]
+        dx = len(self.x_names)
+        self._noise = (
+            rng.standard_normal((self.n_samples, dx)) if self._gaussian else np.zeros((0, dx))
+        )
         self._build()
 
     def _build(self) -> None:
         lay, _ = _nets.layout(self._sizes())
+        dx = len(self.x_names)
         self.runtime = _nets.BayesRuntime.build(
-            self._mu, self._log_sigma, lay, len(self.x_names), self._eps
+            self._mu, self._log_sigma, lay, 2 * dx if self._gaussian else dx, self._eps
         )
 
+    def _with_noise(self, out: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """``(B, N, 2 dx)`` means and raw variances -> ``(B, N, dx)`` samples (Gaussian)."""
+        dx = len(self.x_names)
+        std = np.sqrt(np.logaddexp(0.0, out[..., dx : 2 * dx]) + 1e-6)
+        return np.asarray(out[..., :dx] + std * noise)
+
     def _raw(self, yn: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        return _hull(self.runtime.forward(yn))
+        out = self.runtime.forward(yn)
+        if self._gaussian:
+            out = self._with_noise(out, self._noise.astype(np.float32))
+        return _hull(out)
 
     def tensors(self) -> dict[str, np.ndarray]:
         t = {"mu": self._mu, "log_sigma": self._log_sigma}
         t.update({f"eps{k}": e for k, e in enumerate(self._eps)})
+        if self._gaussian:
+            t["noise"] = self._noise
         return {**self._norm_tensors(), **t}
 
     def _restore(self, tensors: dict[str, np.ndarray]) -> None:
         self._mu = tensors["mu"]
         self._log_sigma = tensors["log_sigma"]
         self._eps = [tensors[f"eps{k}"] for k in range(len(self._sizes()) - 1)]
+        dx = len(self.x_names)
+        self._noise = tensors["noise"] if self._gaussian else np.zeros((0, dx))
+        if self._noise.shape != ((self.n_samples, dx) if self._gaussian else (0, dx)):
+            raise ValueError(f"noise bank has shape {self._noise.shape}")
         self._build()
 
     def sample_fresh(self, Y: FloatArray, n: int, gen: torch.Generator) -> FloatArray:
@@ -459,12 +676,16 @@ class BNNEstimator(PPCEstimator):
         """
         self._require_fit("sample_fresh")
         lay, _ = _nets.layout(self._sizes())
-        yn = torch.from_numpy(((np.asarray(Y) - self.y_mean) / self.y_std).astype(np.float32))
+        yn = torch.from_numpy(self.features(Y).astype(np.float32))
         mu = torch.from_numpy(self._mu.astype(np.float32))
         ls = torch.from_numpy(self._log_sigma.astype(np.float32))
         with torch.inference_mode():
             outs = [_nets.bnn_forward_torch(yn, mu, ls, lay, gen) for _ in range(n)]
-        s = torch.stack(outs, dim=1).numpy().astype(np.float64)[..., : len(self.x_names)]
+            s = torch.stack(outs, dim=1).numpy().astype(np.float64)
+            if self._gaussian:
+                noise = torch.randn((s.shape[0], n, len(self.x_names)), generator=gen)
+                s = self._with_noise(s, noise.numpy().astype(np.float64))
+        s = s[..., : len(self.x_names)]
         return np.asarray(s * self.x_std + self.x_mean)
 
 
@@ -476,11 +697,16 @@ class MCDropoutEstimator(PPCEstimator):
     presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
 
     def _sizes(self) -> list[int]:
-        return [len(self.y_names), *self.config.hidden, len(self.x_names)]
+        return [len(self.feature_names), *self.config.hidden, len(self.x_names)]
 
     def _train(
-        self, yn: torch.Tensor, xn: torch.Tensor, en: torch.Tensor, gen: torch.Generator
-    ) -> list[float]:
+        self,
+        yn: torch.Tensor,
+        xn: torch.Tensor,
+        en: torch.Tensor,
+        gen: torch.Generator,
+        val: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+    ) -> _nets.TrainLog:
         c: MCDropoutConfig = self.config
         lay, total = _nets.layout(self._sizes())
         flat = _nets.init_flat(lay, total, gen).requires_grad_()
@@ -489,11 +715,17 @@ class MCDropoutEstimator(PPCEstimator):
             out = _nets.mlp_forward_torch(yn[idx], flat, lay, c.dropout, gen)
             return torch.nn.functional.mse_loss(out, xn[idx])
 
-        hist = _nets.minibatch_train(
-            [flat], loss_fn, yn.shape[0], c.epochs, c.batch_size, c.lr, gen
+        def val_fn() -> float:  # the mean network (dropout off) on the validation pairs
+            assert val is not None
+            return float(
+                torch.nn.functional.mse_loss(_nets.mlp_forward_torch(val[0], flat, lay), val[1])
+            )
+
+        log = _train_flat(
+            flat, loss_fn, yn.shape[0], c, gen, val_fn if val else None, self._on_epoch([flat])
         )
         self._flat = flat.detach().numpy().astype(np.float64)
-        return hist
+        return log
 
     def _freeze(self, rng: np.random.Generator) -> None:
         p = self.config.dropout
@@ -531,27 +763,50 @@ class DeepEnsembleEstimator(PPCEstimator):
     presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
 
     def _sizes(self) -> list[int]:
-        return [len(self.y_names), *self.config.hidden, 2 * len(self.x_names)]
+        return [len(self.feature_names), *self.config.hidden, 2 * len(self.x_names)]
 
     def _train(
-        self, yn: torch.Tensor, xn: torch.Tensor, en: torch.Tensor, gen: torch.Generator
-    ) -> list[float]:
+        self,
+        yn: torch.Tensor,
+        xn: torch.Tensor,
+        en: torch.Tensor,
+        gen: torch.Generator,
+        val: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+    ) -> _nets.TrainLog:
         c: DeepEnsembleConfig = self.config
         lay, total = _nets.layout(self._sizes())
         m = c.members
         d = len(self.x_names)
         flat = torch.stack([_nets.init_flat(lay, total, gen) for _ in range(m)]).requires_grad_()
 
-        def loss_fn(idx: torch.Tensor) -> torch.Tensor:
-            out = _nets.ensemble_forward_torch(yn[idx], flat, lay, m)
+        def nll(inp: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
+            out = _nets.ensemble_forward_torch(inp, flat, lay, m)
             mean, var = out[..., :d], torch.nn.functional.softplus(out[..., d:]) + 1e-6
-            return (0.5 * (torch.log(var) + (xn[idx] - mean) ** 2 / var)).mean() * m
+            return (0.5 * (torch.log(var) + (tgt - mean) ** 2 / var)).mean() * m
 
-        hist = _nets.minibatch_train(
-            [flat], loss_fn, yn.shape[0], c.epochs, c.batch_size, c.lr, gen, members=m
+        def loss_fn(idx: torch.Tensor) -> torch.Tensor:
+            return nll(yn[idx], xn[idx])
+
+        def val_fn() -> float:  # every member on all validation pairs
+            assert val is not None
+            return float(nll(val[0].expand(m, -1, -1), val[1].expand(m, -1, -1)))
+
+        log = _nets.minibatch_train(
+            [flat],
+            loss_fn,
+            yn.shape[0],
+            c.epochs,
+            c.batch_size,
+            c.lr,
+            gen,
+            members=m,
+            val_fn=val_fn if val else None,
+            val_every=VALIDATION_EVERY,
+            keep_best=c.keep_best,
+            on_epoch=self._on_epoch([flat]),
         )
         self._flat = flat.detach().numpy().astype(np.float64)
-        return hist
+        return log
 
     def _freeze(self, rng: np.random.Generator) -> None:
         self._eps = rng.standard_normal((self.n_samples, len(self.x_names)))
@@ -603,7 +858,7 @@ class CQREstimator(PPCEstimator):
     presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
 
     def _sizes(self) -> list[int]:
-        return [len(self.y_names), *self.config.hidden, 2 * len(self.x_names)]
+        return [len(self.feature_names), *self.config.hidden, 2 * len(self.x_names)]
 
     def levels(self) -> tuple[float, float]:
         """Lower and upper quantile levels per column (Bonferroni over the D columns)."""
@@ -611,8 +866,13 @@ class CQREstimator(PPCEstimator):
         return a / 2.0, 1.0 - a / 2.0
 
     def _train(
-        self, yn: torch.Tensor, xn: torch.Tensor, en: torch.Tensor, gen: torch.Generator
-    ) -> list[float]:
+        self,
+        yn: torch.Tensor,
+        xn: torch.Tensor,
+        en: torch.Tensor,
+        gen: torch.Generator,
+        val: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+    ) -> _nets.TrainLog:
         c: CQRConfig = self.config
         lay, total = _nets.layout(self._sizes())
         flat = _nets.init_flat(lay, total, gen).requires_grad_()
@@ -620,16 +880,22 @@ class CQREstimator(PPCEstimator):
         lo_t, hi_t = self.levels()
         tau = torch.tensor([lo_t] * d + [hi_t] * d)
 
-        def loss_fn(idx: torch.Tensor) -> torch.Tensor:
-            out = _nets.mlp_forward_torch(yn[idx], flat, lay)
-            err = xn[idx].repeat(1, 2) - out
+        def pinball(inp: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
+            err = tgt.repeat(1, 2) - _nets.mlp_forward_torch(inp, flat, lay)
             return torch.maximum(tau * err, (tau - 1.0) * err).mean()
 
-        hist = _nets.minibatch_train(
-            [flat], loss_fn, yn.shape[0], c.epochs, c.batch_size, c.lr, gen
+        def loss_fn(idx: torch.Tensor) -> torch.Tensor:
+            return pinball(yn[idx], xn[idx])
+
+        def val_fn() -> float:
+            assert val is not None
+            return float(pinball(val[0], val[1]))
+
+        log = _train_flat(
+            flat, loss_fn, yn.shape[0], c, gen, val_fn if val else None, self._on_epoch([flat])
         )
         self._flat = flat.detach().numpy().astype(np.float64)
-        return hist
+        return log
 
     def _freeze(self, rng: np.random.Generator) -> None:
         self._u = rng.random((self.n_samples, len(self.x_names)))
@@ -664,11 +930,10 @@ ESTIMATORS: dict[str, type[PPCEstimator]] = {
 def make_estimator(method: str, preset: str = "default", **overrides: Any) -> PPCEstimator:
     """An unfitted estimator by method name (``bnn``, ``mc_dropout``, ``ensemble``, ``cqr``).
 
-    ``preset="default"`` means ``paper`` for the BNN (its only full-size preset).
+    Every method has the presets ``default`` (what works), ``paper`` and ``fast``; for the BNN,
+    ``paper`` is the paper's recipe exactly and ``default`` the recipe that trains (see
+    :class:`BNNConfig`).
     """
     if method not in ESTIMATORS:
         raise ConfigError(f"unknown method {method!r}; known: {', '.join(ESTIMATORS)}")
-    cls = ESTIMATORS[method]
-    if method == "bnn" and preset == "default":
-        preset = "paper"
-    return cls.preset(preset, **overrides)
+    return ESTIMATORS[method].preset(preset, **overrides)

@@ -1,10 +1,16 @@
 """Contract files: ``torch.save`` of a plain dict, read back with ``weights_only=True``.
 
-Layout (schema version 1)::
+Layout (schema version 2)::
 
-    {"format": "percorr.ppc", "schema_version": 1, "kind": "bnn" | "mc_dropout" | ...,
-     "meta": "<JSON: config, y/x/e names, quantile, confidence_level, fit_seconds>",
+    {"format": "percorr.ppc", "schema_version": 2, "kind": "bnn" | "mc_dropout" | ...,
+     "meta": "<JSON: config, y/x/e names, transform, quantile, confidence_level, fit_seconds,
+              best_epoch>",
      "tensors": {"y_mean": float64 tensor, ..., <estimator arrays>}}
+
+``transform`` is the contract's :class:`~percorr.contracts.transform.ContractTransform`
+(``to_dict`` form); ``y_mean``/``y_std`` normalise its feature columns (the y columns plus one seen
+flag per capped column), ``x_mean``/``x_std`` its (capped) target columns. Version 1 files (no
+transform) are read as the identity transform.
 
 Only tensors, strings and numbers are stored, so loading never executes pickled code. Every
 field is checked on load; a corrupt or mismatched file raises :class:`~percorr.errors.ConfigError`
@@ -16,6 +22,7 @@ from __future__ import annotations
 import json
 import pickle
 import zipfile
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -23,12 +30,26 @@ import numpy as np
 import torch
 
 from percorr.contracts.estimators import ESTIMATORS, PPCEstimator
+from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError, PercorrError
 
-__all__ = ["CONTRACT_FORMAT", "CONTRACT_SCHEMA_VERSION", "load_contract", "save_contract"]
+__all__ = [
+    "CONTRACT_FORMAT",
+    "CONTRACT_SCHEMA_VERSION",
+    "SHIPPED_CONTRACTS",
+    "load_contract",
+    "load_contract_card",
+    "load_default_contract",
+    "save_contract",
+    "shipped_contract_path",
+]
 
 CONTRACT_FORMAT = "percorr.ppc"
-CONTRACT_SCHEMA_VERSION = 1
+CONTRACT_SCHEMA_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
+SHIPPED_CONTRACTS = ("default", "paper_bnn")  # fitted on D, in percorr/data/contracts/
+_SHIPPED_DIR = "data/contracts"
+_CARD_KEYS = ("method", "preset", "data_sha256", "split", "seed", "confidence_level", "heldout")
 _META_KEYS = ("config", "y_names", "x_names", "e_names", "quantile", "confidence_level")
 
 
@@ -41,9 +62,11 @@ def save_contract(est: PPCEstimator, path: str | Path) -> None:
         "y_names": list(est.y_names),
         "x_names": list(est.x_names),
         "e_names": list(est.e_names),
+        "transform": est.transform.to_dict(),
         "quantile": est.quantile,
         "confidence_level": est.confidence_level,
         "fit_seconds": est.fit_seconds,
+        "best_epoch": est.best_epoch,
     }
     tensors = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in est.tensors().items()}
     blob = {
@@ -53,11 +76,16 @@ def save_contract(est: PPCEstimator, path: str | Path) -> None:
         "meta": json.dumps(meta),
         "tensors": tensors,
     }
-    torch.save(blob, str(path))
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(blob, str(p))
+    except (OSError, RuntimeError) as exc:
+        raise ConfigError(f"cannot write the contract file {p} ({exc})") from exc
 
 
 def _check_shapes(est: PPCEstimator, tensors: dict[str, np.ndarray], where: str) -> None:
-    dy, dx, de = len(est.y_names), len(est.x_names), len(est.e_names)
+    dy, dx, de = len(est.feature_names), len(est.x_names), len(est.e_names)
     expect = {"y_mean": dy, "y_std": dy, "x_mean": dx, "x_std": dx, "e_mean": de, "e_std": de}
     for k, n in expect.items():
         if tensors[k].shape != (n,):
@@ -80,10 +108,10 @@ def load_contract(path: str | Path) -> PPCEstimator:
         raise ConfigError(f"{p}: not a readable contract file ({msg})") from exc
     if not isinstance(blob, dict) or blob.get("format") != CONTRACT_FORMAT:
         raise ConfigError(f"{p}: not a percorr contract file (missing format {CONTRACT_FORMAT!r})")
-    if blob.get("schema_version") != CONTRACT_SCHEMA_VERSION:
+    if blob.get("schema_version") not in _READABLE_VERSIONS:
         raise ConfigError(
             f"{p}: contract schema_version {blob.get('schema_version')!r} is not supported "
-            f"(expected {CONTRACT_SCHEMA_VERSION})"
+            f"(expected one of {_READABLE_VERSIONS})"
         )
     kind = blob.get("kind")
     if kind not in ESTIMATORS:
@@ -117,14 +145,77 @@ def load_contract(path: str | Path) -> PPCEstimator:
             tuple(meta["x_names"]),
             tuple(meta["e_names"]),
         )
+        tf = ContractTransform.from_dict(meta.get("transform", {}))
+        tf.check(est.y_names, est.x_names)
+        est.feature_names = tf.feature_names(est.y_names)
         _check_shapes(est, tensors, str(p))
         est._reset_from(meta, tensors)
-        est.predict_set(np.asarray(tensors["y_mean"])[None], calibrated=False)
+        est.predict_set(np.zeros((1, len(est.y_names))), calibrated=False)
     except KeyError as exc:
         raise ConfigError(f"{p}: contract lacks tensor {exc}") from exc
+    except PercorrError as exc:
+        raise ConfigError(f"{p}: {exc}") from exc
     except (ValueError, IndexError) as exc:
         raise ConfigError(f"{p}: contract tensors do not fit its configuration ({exc})") from exc
     q = meta["quantile"]
     if q is not None and not (isinstance(q, int | float) and np.isfinite(q)):
         raise ConfigError(f"{p}: conformal quantile must be a finite number, got {q!r}")
+    return est
+
+
+def shipped_contract_path(name: str = "default") -> Path:
+    """Path of a contract shipped with the package (``name.pt``; the card is ``name.json``)."""
+    if name not in SHIPPED_CONTRACTS:
+        raise ConfigError(
+            f"unknown shipped contract {name!r}; known: {', '.join(SHIPPED_CONTRACTS)} "
+            "(or pass the path of a contract file)"
+        )
+    return Path(str(resources.files("percorr").joinpath(f"{_SHIPPED_DIR}/{name}.pt")))
+
+
+def load_contract_card(name: str = "default") -> dict[str, Any]:
+    """The JSON card of a shipped contract (method, data hash, split, measured conformance ...).
+
+    Raises:
+        ConfigError: unknown name, missing or unreadable card, or a card without the keys
+            ``method, preset, data_sha256, split, seed, confidence_level, heldout``.
+    """
+    path = shipped_contract_path(name).with_suffix(".json")
+    if not path.is_file():
+        raise ConfigError(f"the card of the shipped contract {name!r} is missing: {path}")
+    try:
+        card = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not a valid JSON contract card ({exc})") from exc
+    if not isinstance(card, dict):
+        raise ConfigError(f"{path}: a contract card must be a JSON object")
+    missing = [k for k in _CARD_KEYS if k not in card]
+    if missing:
+        raise ConfigError(f"{path}: contract card lacks {missing}")
+    return card
+
+
+def load_default_contract(name: str = "default") -> PPCEstimator:
+    """A contract fitted on D and shipped with the package: ``default`` or ``paper_bnn``.
+
+    Read with :func:`load_contract` (``weights_only=True`` and the schema check); its card
+    (:func:`load_contract_card`) must name the same method and confidence level.
+
+    Raises:
+        ConfigError: unknown name, missing or corrupt file, or a file that disagrees with its card
+            (the message says how to rebuild it).
+    """
+    path = shipped_contract_path(name)
+    if not path.is_file():
+        raise ConfigError(
+            f"the shipped contract {name!r} is missing ({path}); rebuild it with the command "
+            "in the README section on fit-ppc"
+        )
+    est = load_contract(path)
+    card = load_contract_card(name)
+    if card["method"] != est.kind or card["confidence_level"] != est.confidence_level:
+        raise ConfigError(
+            f"{path}: the file ({est.kind}, confidence {est.confidence_level}) does not match "
+            f"its card ({card['method']}, confidence {card['confidence_level']})"
+        )
     return est

@@ -17,6 +17,11 @@ Generative model (all draws independent per pair; CARLA weather names for e):
     otherwise ``N(0, (0.02 d_F (1 + 3 f))^2)`` m - multiplicative, heavier in fog and at night.
 
 Since e is not observed, ``x | y`` is heteroscedastic and multi-modal as well.
+
+With ``no_lead_share = p > 0`` (default 0: the model above, bit for bit), "no lead seen" appears
+as the learned perception reports it (``y_d_F = NO_LEAD_DISTANCE``): with probability ``p`` the
+lead is out of range (true ``d_F ~ U(100, 400)`` m, ``p_F`` moved with it), and a lead in range
+is missed with probability ``p f`` (more often in fog).
 """
 
 from __future__ import annotations
@@ -25,7 +30,19 @@ import numpy as np
 
 from percorr.contracts.dataset import PairDataset
 from percorr.errors import ConfigError
-from percorr.types import D_F, D_L, OBS_NAMES, P_E, P_F, STATE_DIM, STATE_NAMES, THETA, V_E, V_F
+from percorr.types import (
+    D_F,
+    D_L,
+    NO_LEAD_DISTANCE,
+    OBS_NAMES,
+    P_E,
+    P_F,
+    STATE_DIM,
+    STATE_NAMES,
+    THETA,
+    V_E,
+    V_F,
+)
 
 __all__ = ["SYNTHETIC_ENV_NAMES", "make_synthetic_dataset"]
 
@@ -47,10 +64,14 @@ _UNITS = {
 }
 
 
-def make_synthetic_dataset(n: int, rng: np.random.Generator) -> PairDataset:
+def make_synthetic_dataset(
+    n: int, rng: np.random.Generator, *, no_lead_share: float = 0.0
+) -> PairDataset:
     """``n`` pairs drawn from the model in the module docstring."""
     if n < 1:
         raise ConfigError(f"n must be >= 1, got {n}")
+    if not 0.0 <= no_lead_share < 1.0:
+        raise ConfigError(f"no_lead_share must be in [0, 1), got {no_lead_share}")
     x = np.zeros((n, STATE_DIM))
     x[:, P_E] = rng.uniform(0.0, 500.0, n)
     x[:, V_E] = rng.uniform(5.0, 25.0, n)
@@ -72,6 +93,12 @@ def make_synthetic_dataset(n: int, rng: np.random.Generator) -> PairDataset:
     missized = rng.random(n) < 0.1 + 0.4 * k
     gauss = rng.normal(0.0, 1.0, n) * 0.02 * x[:, D_F] * (1.0 + 3.0 * f)
     y[:, 2] = np.where(missized, 1.25 * x[:, D_F], x[:, D_F] + gauss)
+    if no_lead_share > 0.0:
+        far = rng.random(n) < no_lead_share
+        missed = ~far & (rng.random(n) < no_lead_share * f)
+        x[far, D_F] = rng.uniform(100.0, 400.0, int(far.sum()))
+        x[:, P_F] = x[:, P_E] + x[:, D_F]
+        y[far | missed, 2] = NO_LEAD_DISTANCE
     e = np.stack([fog, rain, sun], axis=1)
     return PairDataset(
         y, x, e, tuple(f"y_{c}" for c in OBS_NAMES), STATE_NAMES, SYNTHETIC_ENV_NAMES, dict(_UNITS)

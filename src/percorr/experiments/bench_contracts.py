@@ -45,7 +45,7 @@ def run(quick: bool) -> dict[str, float]:
         p50, p99 = correction_latency(ours, ds.Y, ctx, repeats)
         peer = RuntimeCorrector(TorchbnnPeer.from_estimator(est), acc_invariant_box())
         peer50, peer99 = correction_latency(peer, ds.Y, ctx, max(repeats // 10, 50))
-        yn = (ds.Y[:1] - est.y_mean) / est.y_std
+        yn = est.features(ds.Y[:1])
         yt = torch.from_numpy(yn)
         np_fwd = _p50(lambda: est.runtime.forward(yn), repeats)
         with torch.inference_mode():

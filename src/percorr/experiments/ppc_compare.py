@@ -189,7 +189,8 @@ class TorchbnnPeer:
         return peer
 
     def _copy_norm(self, est: PPCEstimator) -> None:
-        self.y_mean, self.y_std = est.y_mean, est.y_std
+        self.features = est.features  # the estimator's input transform and normalisation
+        self.transform = est.transform
         self.x_mean, self.x_std = est.x_mean, est.x_std
         self.x_names = est.x_names
         self.dx = len(est.x_names)
@@ -212,7 +213,7 @@ class TorchbnnPeer:
         """
         self._copy_norm(est_like)
         torch.manual_seed(seed)  # torchbnn samples with the global generator
-        yn = torch.from_numpy(((Y - self.y_mean) / self.y_std).astype(np.float32))
+        yn = torch.from_numpy(self.features(Y).astype(np.float32))
         tn = torch.from_numpy(T.astype(np.float32))
         opt = torch.optim.Adam(self.model.parameters(), lr=lr)
         gen = torch.Generator().manual_seed(seed)
@@ -242,7 +243,7 @@ class TorchbnnPeer:
 
     def sample(self, Y: FloatArray, n: int | None = None) -> FloatArray:
         """``(B, n, dx)`` states from ``n`` separate forward passes (fresh weights each)."""
-        yn = torch.from_numpy(((np.asarray(Y) - self.y_mean) / self.y_std).astype(np.float32))
+        yn = torch.from_numpy(self.features(np.asarray(Y)).astype(np.float32))
         with torch.inference_mode():
             outs = [self.model(yn) for _ in range(n or self.n_samples)]
         s = torch.stack(outs, dim=1).numpy().astype(np.float64)[..., : self.dx]
@@ -250,7 +251,7 @@ class TorchbnnPeer:
 
     def conformalize(self, Y: FloatArray, X: FloatArray, confidence_level: float) -> TorchbnnPeer:
         s = (self.sample(Y) - self.x_mean) / self.x_std
-        xn = (X - self.x_mean) / self.x_std
+        xn = (self.transform.target(X, self.x_names) - self.x_mean) / self.x_std
         self.q = conformal_quantile(
             box_score(s.min(1), s.max(1), xn, np.ones(self.dx)), confidence_level
         )
@@ -260,7 +261,7 @@ class TorchbnnPeer:
         s = self.sample(Y)
         q = self.q if calibrated else 0.0
         lo = s.min(axis=1) - q * self.x_std
-        hi = s.max(axis=1) + q * self.x_std
+        hi = self.transform.open_upper(s.max(axis=1) + q * self.x_std, self.x_names)
         return SampleSet(s, lo, hi, self.x_names, self.x_std, q, calibrated)
 
 
@@ -456,7 +457,8 @@ def run_comparison(
     if torchbnn:
         log("fitting the torchbnn peer ...")
         c = bnn.config
-        tgt = np.concatenate([(tr.X - bnn.x_mean) / bnn.x_std, (tr.E - bnn.e_mean) / bnn.e_std], 1)
+        tx = bnn.transform.target(tr.X, bnn.x_names)
+        tgt = np.concatenate([(tx - bnn.x_mean) / bnn.x_std, (tr.E - bnn.e_mean) / bnn.e_std], 1)
         with _one_thread():  # as our trainer
             peer = TorchbnnPeer(bnn._sizes(), c.prior_sigma, c.n_samples).fit(
                 bnn, tr.Y, tgt, c.epochs, c.batch_size, c.lr, c.kl_weight, seed + 5
