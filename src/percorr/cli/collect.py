@@ -1,0 +1,61 @@
+"""``percorr collect``: the data set D of a perception contract, collected in the world."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from percorr.cli._app import app, fail, parse_names
+
+
+@app.command()
+def collect(
+    out: Path = typer.Option(..., help="Parquet file to write (e.g. D.parquet)."),
+    pairs: int = typer.Option(5000, help="Number of (y, (x, e)) pairs to keep."),
+    seed: int = typer.Option(0, help="Seed of the scenes, the excitation and the render noise."),
+    weathers: str = typer.Option(
+        "", help="Comma-separated presets or weather TOML files (default: CW01..CW20)."
+    ),
+    tracks: str = typer.Option("T1,T2,T3", help="Comma-separated tracks (names or TOML files)."),
+    duration: float = typer.Option(12.5, help="Length of every episode [s] (default as for D)."),
+    progress: bool = typer.Option(True, help="Show a progress bar on stderr."),
+) -> None:
+    """Drive with h* and a safe controller while h runs on every frame; write D as Parquet."""
+    from percorr.experiments.collect import (
+        CollectConfig,
+        check_writable,
+        collect_run,
+        error_table,
+        write_collection,
+    )
+    from percorr.sim.weather import CONTRACT_WEATHERS
+
+    if pairs <= 0:
+        fail(f"--pairs must be a positive number, got {pairs}")
+    path = check_writable(out)
+    chosen_w = parse_names(weathers) or list(CONTRACT_WEATHERS)
+    chosen_t = parse_names(tracks)
+    if not chosen_t:
+        fail("--tracks must name at least one track")
+    config = CollectConfig(duration=duration)
+    t0 = time.perf_counter()
+    run = collect_run(pairs, chosen_w, chosen_t, seed=seed, progress=progress, config=config)
+    elapsed = time.perf_counter() - t0
+    write_collection(run, path)
+    info = run.dataset.info
+    cov = info["coverage"]
+    typer.echo(
+        f"{len(run.dataset)} pairs from {info['scenes']} scenes x {info['steps_per_scene']} steps "
+        f"in {elapsed:.1f} s ({len(run.dataset) / elapsed:.0f} pairs/s); "
+        f"unsafe episodes: {info['unsafe_episodes']}"
+    )
+    typer.echo(
+        f"true d_L [{cov['d_L_min']:.2f}, {cov['d_L_max']:.2f}] m, "
+        f"theta [{cov['theta_min']:.3f}, {cov['theta_max']:.3f}] rad, "
+        f"d_F < 15 m: {cov['share_d_F_below_15']:.1%}, no lead in view: {cov['share_no_lead']:.1%}"
+    )
+    typer.echo("h against h*(x), mean absolute error per weather:")
+    typer.echo(error_table(run.errors()))
+    typer.echo(f"wrote {path}")
