@@ -163,7 +163,7 @@ def summary(
     recovered = [c for c in unsafe_h if good(c.corrected)]
     regressions = [c for c in rows if good(c.learned) and not good(c.corrected)]
     corrected_ok = [c for c in rows if good(c.corrected)]
-    unrecovered = []
+    unrecovered: list[dict[str, Any]] = []
     for c in unsafe_h:
         if good(c.corrected):
             continue
