@@ -240,3 +240,17 @@ def test_cli_writes_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert len(ds) == 20 and ds.info["seed"] == 2 and ds.info["weathers"] == ["CW05"]
     assert "20 pairs" in text and "CW05" in text and f"wrote {out}" in text
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_bench_group_reports_pairs_per_second() -> None:
+    from percorr.experiments import bench_collect
+    from percorr.experiments.bench import GROUPS
+
+    assert "collect" in GROUPS
+    res = bench_collect.run(True)
+    assert set(res) == {
+        "collect_pairs_per_s",
+        "collect_pairs_per_cpu_s",
+        "collect_scene_steps_per_s",
+    }
+    assert all(v > 0 for v in res.values())

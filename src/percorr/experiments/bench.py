@@ -25,6 +25,7 @@ GROUPS: dict[str, Callable[[bool], dict[str, float]]] = {
     "render": _lazy("percorr.experiments.bench_render"),
     "perception": _lazy("percorr.experiments.bench_perception"),
     "contracts": _lazy("percorr.experiments.bench_contracts"),
+    "collect": _lazy("percorr.experiments.bench_collect"),
 }
 
 

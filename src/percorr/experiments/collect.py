@@ -125,10 +125,8 @@ class CollectConfig:
                 raise ConfigError(f"CollectConfig.{name} must be >= 0, got {value}")
         if self.oversample < 1.0:
             raise ConfigError(f"CollectConfig.oversample must be >= 1, got {self.oversample}")
-        if not 0.05 <= self.duration <= 600.0:
-            raise ConfigError(
-                f"CollectConfig.duration must be in [0.05, 600] s, got {self.duration}"
-            )
+        if not 1.0 <= self.duration <= 600.0:
+            raise ConfigError(f"CollectConfig.duration must be in [1, 600] s, got {self.duration}")
         if self.max_offset > 1.5 or self.max_heading > 0.5:
             raise ConfigError("CollectConfig: max_offset <= 1.5 m and max_heading <= 0.5 rad")
         if not self.min_set_speed <= self.max_set_speed <= 40.0:
