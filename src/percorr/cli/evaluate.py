@@ -11,7 +11,14 @@ from percorr.cli._app import app, fail, parse_names
 
 @app.command()
 def evaluate(
-    observer: str = typer.Option("perfect", help="perfect (h*) or learned (h)."),
+    observer: str = typer.Option(
+        "perfect", help="perfect (h*), learned (h) or corrected (h + M^-1, C_J, h*)."
+    ),
+    contract: str = typer.Option(
+        "",
+        help="Corrected observer: a contract file (.pt) or a shipped name "
+        "(default, paper_bnn). Default: the shipped default contract.",
+    ),
     out: Path = typer.Option(Path("results/evaluate"), help="Output folder for results.csv."),
     scenarios: str = typer.Option(
         "", help="Comma-separated grid names like T1-W3-C2 (default: all 54)."
@@ -21,7 +28,13 @@ def evaluate(
     ),
     seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
 ) -> None:
-    """Run scenarios batched with one observer; print the safety table, write results.csv."""
+    """Run scenarios batched with one observer; print the safety table, write results.csv.
+
+    With ``--observer corrected`` every step runs h on the camera image, predicts the set
+    M^-1(y) with the contract, picks the riskiest candidate inside R (C_J with the paper's J)
+    and feeds h* of it to the controller; results.csv then also reports fallback rate, set
+    widths, how much the correction changed y, and the set's coverage of the true state.
+    """
     from percorr.experiments.evaluate import evaluate_batch, safety_table, write_results_csv
     from percorr.experiments.grid import scenario_grid, select_scenarios
     from percorr.experiments.observers import make_observer
@@ -35,7 +48,9 @@ def evaluate(
         chosen = select_scenarios(parse_names(scenarios))
     else:
         chosen = scenario_grid()
-    rows = evaluate_batch(chosen, make_observer(observer), seed=seed)
+    if contract and observer != "corrected":
+        fail("--contract applies only to --observer corrected")
+    rows = evaluate_batch(chosen, make_observer(observer, contract or None), seed=seed)
     path = write_results_csv(rows, out / "results.csv")
     typer.echo(safety_table(rows))
     typer.echo(f"wrote {path}")

@@ -104,6 +104,19 @@ class CorrectedObserver:
         v_e = self._record["x_hat"][:, V_E] if self._record else 0.0
         self._odometry = self._odometry + v_e * dt
 
+    @property
+    def last_boxes(self) -> FloatArray:
+        """h's detected lead boxes at the last step (see :class:`LearnedObserver`)."""
+        return self.perception.last_boxes
+
+    @property
+    def last_conf(self) -> FloatArray:
+        return self.perception.last_conf
+
+    @property
+    def last_lanes(self) -> list[list[FloatArray]]:
+        return self.perception.last_lanes
+
     def step_record(self) -> dict[str, FloatArray]:
         """This step's ``y_h``, ``y_hat``, ``x_hat`` (B, 7), set box (B, 7) and fallback (B,)."""
         return dict(self._record)

@@ -8,9 +8,15 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from percorr.control import make_batch_controller
+from percorr.control import ControllerMemory, make_batch_controller
 from percorr.experiments.evaluate import ScenarioResult, results_from_log
-from percorr.experiments.figures import draw_boxes, plot_topdown, save_gif
+from percorr.experiments.figures import (
+    draw_boxes,
+    lane_inset,
+    plot_topdown,
+    save_gif,
+    side_by_side,
+)
 from percorr.experiments.grid import grid_scenario
 from percorr.experiments.observers import make_observer
 from percorr.experiments.progress import Progress
@@ -72,10 +78,30 @@ class _Recorder:
             else:
                 box = np.full((1, 4), np.nan)
             polylines = list(lanes[0]) if lanes else []
-            self.images.append(
-                draw_boxes(frame.rgb[0], box, labels, scale=self.scale, lane_points=polylines)
-            )
+            image = draw_boxes(frame.rgb[0], box, labels, scale=self.scale, lane_points=polylines)
+            record = getattr(self.inner, "step_record", None)
+            rec = record() if record is not None else {}
+            if "set_lower" in rec:  # a corrected observer: add the lane-frame inset
+                inset = lane_inset(
+                    world.x[0],  # the recorder draws the truth; the observer never saw it
+                    rec["y_h"][0],
+                    rec["set_lower"][0],
+                    rec["set_upper"][0],
+                    rec["x_hat"][0],
+                    height=image.height,
+                )
+                image = side_by_side(image, inset)
+            self.images.append(image)
         return y, frame
+
+    def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
+        hook = getattr(self.inner, "after_control", None)
+        if hook is not None:
+            hook(u, memory, dt)
+
+    def step_record(self) -> dict[str, FloatArray]:
+        record = getattr(self.inner, "step_record", None)
+        return record() if record is not None else {}
 
 
 def run_episode_files(
@@ -85,16 +111,21 @@ def run_episode_files(
     observer: str,
     out: Path,
     seed: int = 0,
+    contract: str | Path | None = None,
     fps: float = 20.0,
     every: int = 4,
     scale: int = 2,
     progress: bool = True,
 ) -> EpisodeFiles:
-    """Run the grid scenario ``track-weather-controller`` with ``observer``; write the files."""
+    """Run the grid scenario ``track-weather-controller`` with ``observer``; write the files.
+
+    With the ``corrected`` observer (``contract``: a file or a shipped name), every GIF frame
+    also shows a lane-frame inset with the predicted set and the corrector's choice.
+    """
     scenario = grid_scenario(track, weather, controller)
     world = World([scenario])
     ctrl = make_batch_controller([scenario.controller])
-    rec = _Recorder(make_observer(observer), every=every, scale=scale)
+    rec = _Recorder(make_observer(observer, contract), every=every, scale=scale)
     total = int(np.ceil(scenario.timeout / world.dt))
     with Progress(total, f"episode {scenario.name}", enabled=progress) as bar:
         log: EpisodeLog = run_closed_loop(

@@ -29,6 +29,7 @@ __all__ = [
     "ScenarioResult",
     "evaluate",
     "evaluate_batch",
+    "evaluate_batch_log",
     "read_results",
     "read_results_csv",
     "results_from_log",
@@ -313,9 +314,9 @@ def safety_table(rows: Sequence[ScenarioResult]) -> str:
     return "\n".join(lines)
 
 
-def evaluate_batch(
+def evaluate_batch_log(
     scenarios: Sequence[Scenario], observer: Observer, seed: int = 0, progress: bool = True
-) -> list[ScenarioResult]:
+) -> tuple[list[ScenarioResult], EpisodeLog]:
     """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar."""
     from percorr.control import make_batch_controller
     from percorr.experiments.progress import Progress
@@ -323,11 +324,17 @@ def evaluate_batch(
     total = int(max(s.timeout for s in scenarios) / 0.05)
     label = f"evaluate [{observer.name}] {len(scenarios)} scenarios"
     with Progress(total, label, enabled=progress) as bar:
-        rows, _ = evaluate(
+        return evaluate(
             scenarios,
             observer,
             lambda scs: make_batch_controller([s.controller for s in scs]),
             seed=seed,
             on_step=lambda i, n: bar.update(i, f"{n} running"),
         )
-    return rows
+
+
+def evaluate_batch(
+    scenarios: Sequence[Scenario], observer: Observer, seed: int = 0, progress: bool = True
+) -> list[ScenarioResult]:
+    """:func:`evaluate_batch_log` without the log."""
+    return evaluate_batch_log(scenarios, observer, seed=seed, progress=progress)[0]

@@ -10,7 +10,15 @@ from PIL import Image, ImageDraw, ImageFont
 
 from percorr.types import FloatArray, UInt8Array
 
-__all__ = ["contact_sheet", "draw_boxes", "plot_topdown", "save_gif", "upscale"]
+__all__ = [
+    "contact_sheet",
+    "draw_boxes",
+    "lane_inset",
+    "plot_topdown",
+    "save_gif",
+    "side_by_side",
+    "upscale",
+]
 
 
 def upscale(rgb: UInt8Array, factor: int) -> UInt8Array:
@@ -139,4 +147,73 @@ def plot_topdown(
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
     plt.close(fig)
+    return out
+
+
+def lane_inset(
+    true_state: FloatArray,
+    y: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+    x_hat: FloatArray,
+    height: int,
+    width: int = 150,
+    d_f_max: float = 80.0,
+    lane_width: float = 3.5,
+) -> Image.Image:
+    """A top-down lane-frame view of one step of the corrected observer.
+
+    Horizontal: lateral offset (left of the lane centre to the left), vertical: distance ahead
+    up to ``d_f_max``. The ego sits at the bottom at its true ``d_L`` (grey car); the lead at its
+    true ``d_F`` (grey). The predicted set is the blue box spanned by its ``d_L`` interval (at the
+    ego) and ``d_F`` interval (ahead); h's observation is the green cross and the corrector's
+    choice ``x_hat`` the blue dot, each at ``(d_L, d_F)``. All inputs are ``(7,)`` state rows or
+    ``(3,)`` observations ``(theta, d_L, d_F)`` for ``y``.
+    """
+    from percorr.types import D_F, D_L, Y_D_F, Y_D_L
+
+    img = Image.new("RGB", (width, height), (245, 245, 245))
+    draw = ImageDraw.Draw(img)
+    half = 0.75 * lane_width * 1.2
+    bottom = height - 18
+
+    def px(d_l: float, d_f: float) -> tuple[float, float]:
+        u = width / 2 - d_l / half * (width / 2)  # left positive is drawn to the left
+        v = bottom - np.clip(d_f, 0.0, d_f_max) / d_f_max * (bottom - 16)
+        return float(u), float(v)
+
+    for side in (-0.5, 0.5):
+        u, _ = px(side * lane_width, 0.0)
+        draw.line([(u, 14), (u, bottom + 10)], fill=(60, 60, 60), width=2)
+    lo_u, _ = px(float(upper[D_L]), 0.0)
+    hi_u, _ = px(float(lower[D_L]), 0.0)
+    top_v = px(0.0, float(upper[D_F]))[1]
+    low_v = px(0.0, float(lower[D_F]))[1]
+    draw.rectangle([lo_u, top_v, hi_u, low_v], outline=(30, 90, 200), width=2)
+    draw.rectangle([lo_u, bottom - 3, hi_u, bottom + 3], fill=(120, 160, 230))
+    car_w = 2.0 / half * (width / 2)
+    eu, ev = px(float(true_state[D_L]), 0.0)
+    draw.rectangle([eu - car_w / 2, ev - 6, eu + car_w / 2, ev + 6], outline=(90, 90, 90), width=2)
+    lu, lv = px(0.0, float(true_state[D_F]))
+    if true_state[D_F] <= d_f_max:
+        draw.rectangle([lu - car_w / 2, lv - 6, lu + car_w / 2, lv + 6], fill=(150, 150, 150))
+    gu, gv = px(float(y[Y_D_L]), float(min(y[Y_D_F], d_f_max)))
+    draw.line([(gu - 5, bottom - 5), (gu + 5, bottom + 5)], fill=(20, 160, 40), width=2)
+    draw.line([(gu - 5, bottom + 5), (gu + 5, bottom - 5)], fill=(20, 160, 40), width=2)
+    if y[Y_D_F] <= d_f_max:
+        draw.line([(lu - 5, gv), (lu + 5, gv)], fill=(20, 160, 40), width=2)
+    hu, hv = px(float(x_hat[D_L]), float(x_hat[D_F]))
+    draw.ellipse([hu - 4, bottom - 4, hu + 4, bottom + 4], fill=(30, 90, 200))
+    draw.ellipse([lu - 4, hv - 4, lu + 4, hv + 4], fill=(30, 90, 200))
+    font = _font(9)
+    draw.text((3, 1), "grey true  green h  blue set/x^", fill=(0, 0, 0), font=font)
+    draw.text((3, height - 12), f"d_F^ {min(x_hat[D_F], 999):.0f} m", fill=(30, 90, 200), font=font)
+    return img
+
+
+def side_by_side(left: Image.Image, right: Image.Image) -> Image.Image:
+    """Two images next to each other (the right one padded to the left one's height)."""
+    out = Image.new("RGB", (left.width + right.width, max(left.height, right.height)), "white")
+    out.paste(left, (0, 0))
+    out.paste(right, (left.width, 0))
     return out

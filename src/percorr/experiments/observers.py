@@ -1,21 +1,49 @@
-"""Observer factory by name: ``perfect`` (h*) and ``learned`` (h)."""
+"""Observer factory by name: ``perfect`` (h*), ``learned`` (h) and ``corrected`` (h + C_J)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from percorr.errors import ConfigError
 from percorr.experiments.runner import Observer, PerfectObs
 
-__all__ = ["OBSERVERS", "make_observer"]
+__all__ = ["DEFAULT_CONTRACT", "OBSERVERS", "load_contract_spec", "make_observer"]
 
-OBSERVERS = ("perfect", "learned")
+OBSERVERS = ("perfect", "learned", "corrected")
+DEFAULT_CONTRACT = "default"  # the contract shipped with the package
 
 
-def make_observer(name: str) -> Observer:
-    """Build an observer for the closed loop (learned perception loads the shipped weights)."""
+def load_contract_spec(spec: str | Path) -> object:
+    """A contract from a file path (``*.pt``) or the name of a shipped one (``default``)."""
+    from percorr.contracts import load_contract, load_default_contract
+
+    path = Path(spec)
+    if path.suffix == ".pt" or path.exists():
+        return load_contract(path)
+    return load_default_contract(str(spec))
+
+
+def make_observer(name: str, contract: str | Path | None = None) -> Observer:
+    """Build an observer for the closed loop.
+
+    ``learned`` and ``corrected`` load the shipped perception weights; ``corrected`` also loads
+    ``contract`` (a file or a shipped name, default :data:`DEFAULT_CONTRACT`) and the shipped
+    invariant set R, and corrects with the paper's risk function ``J``.
+    """
+    if contract is not None and name != "corrected":
+        raise ConfigError("a contract applies only to the corrected observer")
     if name == "perfect":
         return PerfectObs()
-    if name == "learned":
-        from percorr.perception import LearnedObserver, load_perception
+    if name not in ("learned", "corrected"):
+        raise ConfigError(f"unknown observer {name!r}; known: {', '.join(OBSERVERS)}")
+    from percorr.perception import LearnedObserver, load_perception
 
-        return LearnedObserver(load_perception())
-    raise ConfigError(f"unknown observer {name!r}; known: {', '.join(OBSERVERS)}")
+    h = LearnedObserver(load_perception())
+    if name == "learned":
+        return h
+    from percorr.contracts import RiskFunction, RuntimeCorrector, load_invariant_set
+    from percorr.experiments.corrected import CorrectedObserver
+
+    ppc = load_contract_spec(contract if contract is not None else DEFAULT_CONTRACT)
+    corrector = RuntimeCorrector(ppc, load_invariant_set(), RiskFunction.paper())  # type: ignore[arg-type]
+    return CorrectedObserver(h, corrector)
