@@ -8,7 +8,7 @@
 Output layout under ``out``::
 
     evaluate/<observer>/results.csv, traces.npz    perfect, learned, corrected[-<contract>]
-    tables/table1.{md,csv}, table2.{md,csv}        the default contract's tables
+    tables/table1.{md,csv}, table2.{md,csv}        the first (main) contract's tables
     tables/table1_<contract>.{md,csv}, ...          the same for every other contract
     summary.json                                    headline numbers, all contracts
     figures/fig3_<scenario>.png, fig4_T1-W6-C3.png, safety_grid.png
@@ -35,7 +35,10 @@ from percorr.experiments.tables import compare, summary, table1, table2, write_t
 from percorr.experiments.traces import load_trace, save_trace
 
 __all__ = [
+    "CONFORMANCE_PAIRS",
     "FIG4_SCENARIO",
+    "collect_test_weathers",
+    "conformance_stage",
     "corrected_label",
     "pick_figure3_scenario",
     "run_observer",
@@ -44,6 +47,77 @@ __all__ = [
 ]
 
 FIG4_SCENARIO = "T1-W6-C3"  # the paper's Figure 4 scenario
+CONFORMANCE_PAIRS = 1800  # pairs collected in the six test weathers (about 300 each)
+CONFORMANCE_SEED = 1  # collection seed of the test-weather pairs (D itself uses seed 0)
+
+
+def collect_test_weathers(
+    out: Path, n_pairs: int = CONFORMANCE_PAIRS, seed: int = CONFORMANCE_SEED
+) -> dict[str, Any]:
+    """Pairs collected as D is, but in the test weathers W1-W6 (data not in D), by weather.
+
+    Also written to ``out/conformance/test_weathers.parquet``. Returns ``{weather: PairDataset}``
+    plus ``"W1-W6"``, all of them pooled.
+    """
+    import numpy as np
+
+    from percorr.experiments.collect import collect_run, write_collection
+    from percorr.experiments.grid import GRID_WEATHERS
+
+    run = collect_run(n_pairs, weathers=GRID_WEATHERS, seed=seed)
+    (out / "conformance").mkdir(parents=True, exist_ok=True)
+    write_collection(run, out / "conformance" / "test_weathers.parquet")
+    ds = run.dataset
+    parts: dict[str, Any] = {
+        w: ds.subset(np.flatnonzero(run.weather_index == i)) for i, w in enumerate(GRID_WEATHERS)
+    }
+    parts["W1-W6"] = ds
+    return parts
+
+
+def conformance_stage(
+    out: Path, contracts: Sequence[str], datasets: Mapping[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """Conformance of each contract on the test-weather pairs (per weather, per dimension).
+
+    Writes ``out/conformance/<contract>.{csv,md}`` and returns, per contract, what the summary
+    stores under ``"conformance"``: the pooled coverage on W1-W6 with its Clopper-Pearson
+    interval, the coverage per weather, and the held-out-D coverage measured when the contract
+    was fitted (from its card, for shipped contracts).
+    """
+    from percorr.contracts import load_contract_card
+    from percorr.experiments.conformance_report import conformance_report
+    from percorr.experiments.observers import load_contract_spec
+
+    result: dict[str, dict[str, Any]] = {}
+    for c in contracts:
+        rows = conformance_report(
+            load_contract_spec(c),  # type: ignore[arg-type]
+            datasets,
+            out / "conformance" / Path(c).stem,
+            title=f"Conformance of contract {c} on data collected in the test weathers",
+        )
+        joint = {r.dataset: r for r in rows if r.dimension == "all"}
+        pooled = joint["W1-W6"]
+        entry: dict[str, Any] = {
+            "test_weathers": {
+                "coverage": pooled.coverage,
+                "ci_low": pooled.ci_low,
+                "ci_high": pooled.ci_high,
+                "n": pooled.n,
+            },
+            "per_weather": {k: r.coverage for k, r in joint.items() if k != "W1-W6"},
+        }
+        if Path(c).suffix != ".pt":
+            held = load_contract_card(c)["heldout"]
+            entry["held_out_D"] = {
+                "coverage": held["coverage"],
+                "ci_low": held["ci95"][0],
+                "ci_high": held["ci95"][1],
+                "n": held["n"],
+            }
+        result[c] = entry
+    return result
 
 
 def corrected_label(contract: str) -> str:
@@ -80,7 +154,7 @@ def write_tables(
     by_contract: dict[str, Any] = {}
     for c in contracts:
         rows = compare(perfect, learned, read_results(ev / corrected_label(c) / "results.csv"))
-        suffix = "" if c == DEFAULT_CONTRACT else f"_{Path(c).stem}"
+        suffix = "" if c == contracts[0] else f"_{Path(c).stem}"
         write_table(*table1(rows), out / "tables" / f"table1{suffix}")
         write_table(*table2(rows), out / "tables" / f"table2{suffix}")
         by_contract[c] = summary(rows, (conformance or {}).get(c))
@@ -153,3 +227,133 @@ def write_figures(out: Path, contract: str = DEFAULT_CONTRACT) -> Iterator[tuple
         title=f"{FIG4_SCENARIO}: steering with h* and with correction",
     )
     yield fig4, f"Figure 4 — steering on {FIG4_SCENARIO} with h* and with h corrected."
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with path.open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
+    import csv
+
+    with path.open(newline="", encoding="utf-8") as fh:
+        lines = list(csv.reader(fh))
+    return lines[0], lines[1:]
+
+
+def _conformance_table(path: Path) -> tuple[list[str], list[list[str]]]:
+    """A compact table from a conformance report CSV: one line per data set."""
+    rows = _csv_rows(path)
+    dims = list(dict.fromkeys(r["dimension"] for r in rows if r["dimension"] != "all"))
+    header = ["data", "n", "coverage [95% CI]"] + [f"{d} cov." for d in dims]
+    header += [f"{d} width" for d in dims]
+    by: dict[str, dict[str, dict[str, str]]] = {}
+    for r in rows:
+        by.setdefault(r["dataset"], {})[r["dimension"]] = r
+    body = []
+    for name, rs in by.items():
+        a = rs["all"]
+        line = [name, a["n"], f"{float(a['coverage']):.3f} [{float(a['ci_low']):.3f}, "]
+        line[-1] += f"{float(a['ci_high']):.3f}]"
+        line += [f"{float(rs[d]['coverage']):.3f}" for d in dims]
+        line += [f"{float(rs[d]['mean_width']):.3g}" for d in dims]
+        body.append(line)
+    return header, body
+
+
+def _unrecovered_table(s: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]:
+    def f(v: Any, digits: int = 2) -> str:
+        return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+    header = ["scenario", "violation", "at [s]", "true state first outside the set [s]"]
+    header += ["lead time [s]", "in-set share of steps"]
+    body = [
+        [
+            u["scenario"],
+            u["violation"],
+            f(u["violation_time"]),
+            f(u["first_set_miss"]),
+            f(u["miss_before_violation_s"]),
+            f(u["set_coverage"]),
+        ]
+        for u in s["unrecovered"]
+    ]
+    return header, body
+
+
+def write_html_report(
+    out: Path, contracts: Sequence[str], figures: Sequence[tuple[Path, str]], seed: int = 0
+) -> Path:
+    """``out/report.html`` from the files the experiment wrote (see :mod:`report`)."""
+    from percorr.experiments.report import ReportFigure, ReportTable, render_report
+
+    main = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    summaries = {contracts[0]: main, **main.get("by_contract", {})}
+    tables = [
+        ReportTable(
+            f"Table I — safety per scenario (contract {contracts[0]})",
+            *_read_table(out / "tables" / "table1.csv"),
+            text="✓: finished safely; ✗: lane departure, collision or timeout. "
+            "h: learned perception alone; M^-1: h corrected by (M^-1, C_J, h*).",
+        ),
+        ReportTable(
+            "Table II — increase of the time to finish with correction over h*",
+            *_read_table(out / "tables" / "table2.csv"),
+            text="✗: the corrected run did not finish safely.",
+        ),
+    ]
+    if main["unrecovered"]:
+        tables.append(
+            ReportTable(
+                "Scenarios the correction does not recover",
+                *_unrecovered_table(main),
+                text="When the true state first left the predicted set, and how long before the "
+                "violation; the paper attributes its unrecovered scenarios to non-conformance.",
+            )
+        )
+    for c in contracts:
+        path = out / "conformance" / f"{Path(c).stem}.csv"
+        if path.is_file():
+            tables.append(
+                ReportTable(
+                    f"Conformance of contract {c} on data collected in the test weathers",
+                    *_conformance_table(path),
+                    text="Share of pairs whose true (theta, d_L, d_F) lies in the predicted set, "
+                    "with 95% Clopper-Pearson intervals; mean set width per dimension.",
+                )
+            )
+    for c in contracts[1:]:
+        suffix = f"_{Path(c).stem}"
+        path = out / "tables" / f"table1{suffix}.csv"
+        if path.is_file():
+            tables.append(ReportTable(f"Table I with contract {c}", *_read_table(path)))
+    extra = [
+        (out / "sheet_learned.png", "What h sees in the six test weathers (Figure 1)."),
+        (out / "invariant" / "invariant_set.png", "The invariant set R."),
+        (out / "perception" / "accuracy_summary.png", "Accuracy of h per weather."),
+    ]
+    figs = [ReportFigure(p, c) for p, c in [*figures, *extra]]
+    files = sorted(
+        str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.suffix != ".npz"
+    )
+    return render_report(
+        out / "report.html",
+        summaries=summaries,
+        tables=tables,
+        figures=figs,
+        files=files,
+        seed=seed,
+        intro=(
+            "The 54 scenarios of the paper's adaptive-cruise-control case study (3 tracks × 6 test "
+            "weathers × 3 controllers), each run with the perfect observer h*, with the learned "
+            "perception h alone, and with h corrected at runtime by a preimage perception "
+            "contract M^-1 and the risk heuristic C_J."
+        ),
+        world_note=(
+            "These are results in percorr's own batched world and renderer, which plays CARLA's "
+            "part; they reproduce the method and the shape of the experiment, not CARLA numbers."
+        ),
+    )

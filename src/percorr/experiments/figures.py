@@ -157,7 +157,7 @@ def lane_inset(
     upper: FloatArray,
     x_hat: FloatArray,
     height: int,
-    width: int = 150,
+    width: int = 180,
     d_f_max: float = 80.0,
     lane_width: float = 3.5,
 ) -> Image.Image:
@@ -175,16 +175,16 @@ def lane_inset(
     img = Image.new("RGB", (width, height), (245, 245, 245))
     draw = ImageDraw.Draw(img)
     half = 0.75 * lane_width * 1.2
-    bottom = height - 18
+    bottom = height - 20
 
     def px(d_l: float, d_f: float) -> tuple[float, float]:
         u = width / 2 - d_l / half * (width / 2)  # left positive is drawn to the left
-        v = bottom - np.clip(d_f, 0.0, d_f_max) / d_f_max * (bottom - 16)
+        v = bottom - np.clip(d_f, 0.0, d_f_max) / d_f_max * (bottom - 30)
         return float(u), float(v)
 
     for side in (-0.5, 0.5):
         u, _ = px(side * lane_width, 0.0)
-        draw.line([(u, 14), (u, bottom + 10)], fill=(60, 60, 60), width=2)
+        draw.line([(u, 28), (u, bottom + 10)], fill=(60, 60, 60), width=2)
     lo_u, _ = px(float(upper[D_L]), 0.0)
     hi_u, _ = px(float(lower[D_L]), 0.0)
     top_v = px(0.0, float(upper[D_F]))[1]
@@ -205,9 +205,11 @@ def lane_inset(
     hu, hv = px(float(x_hat[D_L]), float(x_hat[D_F]))
     draw.ellipse([hu - 4, bottom - 4, hu + 4, bottom + 4], fill=(30, 90, 200))
     draw.ellipse([lu - 4, hv - 4, lu + 4, hv + 4], fill=(30, 90, 200))
-    font = _font(9)
-    draw.text((3, 1), "grey true  green h  blue set/x^", fill=(0, 0, 0), font=font)
-    draw.text((3, height - 12), f"d_F^ {min(x_hat[D_F], 999):.0f} m", fill=(30, 90, 200), font=font)
+    font = _font(10)
+    draw.text((3, 1), "grey: truth   green: h", fill=(0, 0, 0), font=font)
+    draw.text((3, 13), "blue: set M^-1(y), x^ (dot)", fill=(30, 90, 200), font=font)
+    label = f"x^: d_L {x_hat[D_L]:+.2f} m, d_F {min(x_hat[D_F], 999):.0f} m"
+    draw.text((3, height - 13), label, fill=(30, 90, 200), font=font)
     return img
 
 

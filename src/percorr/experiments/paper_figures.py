@@ -53,15 +53,15 @@ def plot_set_over_time(trace: Trace, scenario: str, out: str | Path, title: str 
         ax.plot(t, x[:, col], color="tab:red", lw=1.6, label="true (h*)")
         obs = y_h[:, ycol]
         seen = obs < SENSOR_RANGE * 5 if ycol == Y_D_F else np.ones(n, dtype=bool)
-        ax.plot(t[seen], obs[seen], ".", color="tab:green", ms=2.5, label="h")
-        ax.plot(t, x_hat[:, col], color="tab:blue", lw=0.8, label="x_hat (C_J)")
+        ax.plot(t[seen], obs[seen], ".", color="tab:green", ms=3.0, label="h")
+        ax.plot(t, x_hat[:, col], ".", color="tab:blue", ms=1.5, label="x_hat (C_J)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     if (~(y_h[:, Y_D_F] < SENSOR_RANGE * 5)).any():
         missed = t[~(y_h[:, Y_D_F] < SENSOR_RANGE * 5)]
         axes[0].plot(missed, np.full(missed.shape, 2.0), "|", color="tab:green", ms=6)
         axes[0].text(t[-1], 2.0, " h: no lead", va="center", fontsize=7, color="tab:green")
-    top = np.nanmax(np.minimum(np.r_[x[:, D_F], hi[:, D_F]], 2 * SENSOR_RANGE))
+    top = np.nanmax(np.minimum(np.r_[x[:, D_F], hi[:, D_F]], 1.2 * SENSOR_RANGE))
     axes[0].set_ylim(0.0, max(top * 1.05, 10.0))
     for side in (-1, 1):
         axes[1].axhline(side * LANE_WIDTH / 2, color="k", lw=0.8, ls="--")

@@ -1,7 +1,8 @@
 """``results/report.html``: one self-contained page with the tables, summary and figures.
 
 The page is rendered with Jinja2 from the package template ``data/templates/report.html.j2``;
-images are embedded as data URIs, so the file can be mailed or opened anywhere. It is built
+still images are embedded as data URIs; animations (GIFs, several MB) are linked relative to
+the page, so keep the page in its results folder. It is built
 from files already written (tables, summary, figures), so it can be rebuilt without rerunning.
 """
 
@@ -42,6 +43,16 @@ class ReportFigure:
 def _data_uri(path: Path) -> str:
     mime = _MIME.get(path.suffix.lower(), "application/octet-stream")
     return f"data:{mime};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+
+
+def _source(path: Path, folder: Path) -> str:
+    """Still images are embedded; animations (large) are linked relative to the page."""
+    if path.suffix.lower() == ".gif":
+        try:
+            return path.resolve().relative_to(folder.resolve()).as_posix()
+        except ValueError:
+            return path.resolve().as_uri()
+    return _data_uri(path)
 
 
 def _fmt(v: Any, digits: int = 1) -> str:
@@ -117,8 +128,9 @@ def render_report(
     env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
     template = env.from_string(text)
     cols, rows = summary_rows(summaries)
+    path = Path(out)
     figs = [
-        {"src": _data_uri(Path(f.path)), "caption": f.caption}
+        {"src": _source(Path(f.path), path.parent), "caption": f.caption}
         for f in figures
         if Path(f.path).is_file()
     ]
@@ -133,7 +145,6 @@ def render_report(
         version=percorr.__version__,
         seed=seed,
     )
-    path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(html, encoding="utf-8")
     return path
