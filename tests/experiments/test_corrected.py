@@ -108,3 +108,18 @@ def test_other_observers_leave_the_set_columns_empty() -> None:
     )
     (row,) = results_from_log(scenarios, log, "perfect")
     assert all(np.isnan(getattr(row, c)) for c in SET_COLUMNS)
+
+
+def test_the_same_seed_gives_the_same_corrected_run_bit_for_bit() -> None:
+    scenarios = select_scenarios(["T2-W3-C1", "T1-W6-C3"])
+
+    def run() -> dict[str, np.ndarray]:
+        log = run_closed_loop(
+            World(scenarios), make_batch_controller(["C1", "C3"]), _observer(), seed=3, max_steps=25
+        )
+        return {"x": log.x, "u": log.u, **log.extras}
+
+    a, b = run(), run()
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
