@@ -211,7 +211,7 @@ def conformance_cmd(
     calibrated = not raw
     if calibrated and est.quantile is None:
         fail("the contract is not calibrated; pass --raw or refit with --cal-fraction > 0")
-    rep = conformance(est.predict_set(ds.Y, calibrated=calibrated), ds.X)
+    rep = conformance(est.predict_set(ds.Y, calibrated=calibrated), ds.X, transform=est.transform)
     if as_json:
         typer.echo(
             json.dumps(
@@ -224,6 +224,7 @@ def conformance_cmd(
                     "mean_set_size_std": rep.mean_size,
                     "per_dim_coverage": dict(zip(rep.names, rep.per_dim.tolist(), strict=True)),
                     "mean_width": dict(zip(rep.names, rep.mean_width.tolist(), strict=True)),
+                    "open_share": dict(zip(rep.names, rep.open_share.tolist(), strict=True)),
                     "calibrated": calibrated,
                     "confidence_level": est.confidence_level,
                 },
@@ -240,6 +241,12 @@ def conformance_cmd(
 @app.command("compare-ppc")
 def compare_ppc(
     out_dir: Path = typer.Option(Path("benchmarks"), help="Where to write the tables."),
+    data: Path | None = typer.Option(
+        None,
+        "--data",
+        help="Compare on this data set D instead (ppc_acc_comparison.{csv,md}: the documented "
+        "split, held-out test part of D only) and print the shipped-default choice.",
+    ),
     n: int = typer.Option(5000, help="Synthetic pairs."),
     seed: int = typer.Option(0),
     confidence_level: float = typer.Option(0.9),
@@ -249,7 +256,22 @@ def compare_ppc(
         None, help="Also save every fitted contract into this folder."
     ),
 ) -> None:
-    """Compare every estimator, calibrated and not, and check Theorem 1 (CSV + Markdown)."""
+    """Compare every estimator, calibrated and not (synthetic data + Theorem 1, or D)."""
+    if data is not None:
+        from percorr.experiments.ppc_acc import run_acc_comparison
+
+        _, choice = run_acc_comparison(
+            data,
+            out_dir,
+            seed=seed,
+            confidence_level=confidence_level,
+            overrides={"epochs": 3} if quick else None,
+            contracts_dir=save_contracts,
+            log=lambda m: typer.echo(m, err=True),
+        )
+        typer.echo((out_dir / "ppc_acc_comparison.md").read_text(encoding="utf-8"))
+        typer.echo(f"shipped default by the rule: {choice['method']} ({choice['preset']})")
+        return
     from percorr.experiments.ppc_compare import run_comparison
 
     if n < 100:
@@ -352,7 +374,8 @@ def conformance_report_cmd(
         "with a Clopper-Pearson 95 % interval. Width: mean box side in state units (rad, m); "
         "d_F sides opened at the 100 m cap (the set reaches 1000 m, 'possibly out of view') "
         "are counted apart: the width shown is over the sets not opened, with the share "
-        "opened in brackets.",
+        "opened in brackets. The intervals treat pairs as independent; pairs sampled from a few "
+        "continuous episodes are not, so the true uncertainty is larger.",
         calibrated=not raw,
     )
     from percorr.experiments.conformance_report import markdown_table

@@ -3,8 +3,7 @@
 Layout (schema version 2)::
 
     {"format": "percorr.ppc", "schema_version": 2, "kind": "bnn" | "mc_dropout" | ...,
-     "meta": "<JSON: config, y/x/e names, transform, quantile, confidence_level, fit_seconds,
-              best_epoch>",
+     "meta": "<JSON: config, y/x/e names, transform, quantile, confidence_level, best_epoch>",
      "tensors": {"y_mean": float64 tensor, ..., <estimator arrays>}}
 
 ``transform`` is the contract's :class:`~percorr.contracts.transform.ContractTransform`
@@ -12,9 +11,10 @@ Layout (schema version 2)::
 flag per capped column), ``x_mean``/``x_std`` its (capped) target columns. Version 1 files (no
 transform) are read as the identity transform.
 
-Only tensors, strings and numbers are stored, so loading never executes pickled code. Every
-field is checked on load; a corrupt or mismatched file raises :class:`~percorr.errors.ConfigError`
-saying what is wrong.
+The file holds no timings or dates, so the same fit gives the same bytes (the training time is
+in the contract's card). Only tensors, strings and numbers are stored, so loading never executes
+pickled code. Every field is checked on load; a corrupt or mismatched file raises
+:class:`~percorr.errors.ConfigError` saying what is wrong.
 """
 
 from __future__ import annotations
@@ -65,7 +65,6 @@ def save_contract(est: PPCEstimator, path: str | Path) -> None:
         "transform": est.transform.to_dict(),
         "quantile": est.quantile,
         "confidence_level": est.confidence_level,
-        "fit_seconds": est.fit_seconds,
         "best_epoch": est.best_epoch,
     }
     tensors = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in est.tensors().items()}
