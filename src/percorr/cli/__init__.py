@@ -7,6 +7,7 @@ import sys
 from percorr.cli import bench as _bench  # noqa: F401  (registers commands)
 from percorr.cli import collect as _collect  # noqa: F401
 from percorr.cli import contracts as _contracts  # noqa: F401
+from percorr.cli import environment as _environment  # noqa: F401
 from percorr.cli import evaluate as _evaluate  # noqa: F401
 from percorr.cli import invariant as _invariant  # noqa: F401
 from percorr.cli import perception as _perception  # noqa: F401

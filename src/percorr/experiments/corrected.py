@@ -20,6 +20,12 @@ The observer touches the world only through ``render()``, ``ego_speed``, ``camer
 ``batch`` (a test runs it against a world whose other attributes raise). What it records each
 step (:meth:`CorrectedObserver.step_record`) feeds the evaluation's diagnostics: the raw ``y``,
 ``y_hat``, the set's box and whether ``C_J`` fell back.
+
+Optionally (``environment``, off by default) it also infers the weather from h's last
+observations (:class:`~percorr.contracts.environment.EnvironmentMonitor`) and adds the estimate
+to the step record (``env_mean``, ``env_lower``, ``env_upper``, ``env_outside``,
+``env_hull_distance``). The estimate is only recorded: ``y_hat`` and everything the controller
+receives are the same with or without it.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from percorr.contracts import RuntimeCorrector
+from percorr.contracts.environment import EnvironmentMonitor
 from percorr.control import ControllerMemory
 from percorr.perception import LearnedObserver
 from percorr.sim.camera import Frame
@@ -46,11 +53,14 @@ class CorrectedObserver:
         perception: the learned observer ``h`` (renders the camera, holds lost lanes).
         corrector: ``y -> h*(C_J(M^-1(y)))`` over the full state (``STATE_NAMES`` columns).
         name: the observer's name in results.
+        environment: optional online environment inference, recorded each step (not used for
+            the correction).
     """
 
     perception: LearnedObserver
     corrector: RuntimeCorrector
     name: str = "corrected"
+    environment: EnvironmentMonitor | None = None
     _odometry: FloatArray = field(default_factory=lambda: np.zeros(0), init=False)
     _lead_speed: FloatArray | None = field(default=None, init=False)
     _record: dict[str, FloatArray] = field(default_factory=dict, init=False)
@@ -64,6 +74,8 @@ class CorrectedObserver:
         self._odometry = np.zeros(batch)
         self._lead_speed = None
         self._record = {}
+        if self.environment is not None:
+            self.environment.reset(batch)
 
     def context(self, y: FloatArray, v_e: FloatArray) -> FloatArray:
         """``(B, 7)`` state columns the car knows itself (see the module docstring)."""
@@ -95,6 +107,8 @@ class CorrectedObserver:
             "set_upper": upper,
             "fallback": out.fallback.astype(np.float64),
         }
+        if self.environment is not None:
+            self._record.update(self.environment.update(y).record())
         return out.y_hat, frame
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
@@ -118,5 +132,6 @@ class CorrectedObserver:
         return self.perception.last_lanes
 
     def step_record(self) -> dict[str, FloatArray]:
-        """This step's ``y_h``, ``y_hat``, ``x_hat`` (B, 7), set box (B, 7) and fallback (B,)."""
+        """This step's ``y_h``, ``y_hat``, ``x_hat`` (B, 7), set box (B, 7) and fallback (B,);
+        with ``environment``, also the ``env_*`` estimate (see the module docstring)."""
         return dict(self._record)

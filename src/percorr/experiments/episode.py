@@ -1,4 +1,10 @@
-"""One scenario driven end to end, written as a camera GIF and a top-down trajectory plot."""
+"""One scenario driven end to end, written as a camera GIF and a top-down trajectory plot.
+
+With the corrected observer, each GIF frame also shows a lane-frame inset with the predicted set
+and the corrector's choice, and a text overlay with the environment inferred from h's last 6 s of
+observations (:mod:`percorr.contracts.environment`) beside the scene's true weather, in red when
+the inferred environment is flagged outside the contract's E'.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageDraw, ImageFont
 
 from percorr.control import ControllerMemory, make_batch_controller
 from percorr.experiments.evaluate import ScenarioResult, results_from_log
@@ -22,6 +28,7 @@ from percorr.experiments.observers import make_observer
 from percorr.experiments.progress import Progress
 from percorr.experiments.runner import EpisodeLog, Observer, run_closed_loop
 from percorr.sim.camera import Frame
+from percorr.sim.weather import Weather
 from percorr.sim.world import World
 from percorr.types import FloatArray
 
@@ -43,6 +50,40 @@ class EpisodeFiles:
             f"min gap {r.min_gap:.2f} m, max |d_L| {r.max_abs_d_L:.2f} m\n"
             f"wrote {self.gif} and {self.topdown}"
         )
+
+
+def _env_overlay(image: Image.Image, rec: dict[str, FloatArray], true: Weather) -> Image.Image:
+    """Write the inferred environment of scene 0 (and the true weather) over the image's foot."""
+    img = image.copy()
+    draw = ImageDraw.Draw(img, "RGBA")
+    try:
+        font: ImageFont.ImageFont | ImageFont.FreeTypeFont = ImageFont.truetype(
+            "DejaVuSans.ttf", 10
+        )
+    except OSError:
+        font = ImageFont.load_default()
+    h = 40
+    draw.rectangle([0, img.height - h, img.width, img.height], fill=(0, 0, 0, 150))
+    mean, lo, hi = rec["env_mean"][0], rec["env_lower"][0], rec["env_upper"][0]
+    if np.all(np.isfinite(mean)):
+        out = bool(rec["env_outside"][0] > 0.5)
+        head = "inferred (6 s of h): " + ("OUTSIDE E'" if out else "in E'")
+        colour = (255, 90, 90) if out else (255, 255, 255)
+        line = (
+            f"fog {mean[0]:.0f} [{lo[0]:.0f}-{hi[0]:.0f}]  rain {mean[1]:.0f} "
+            f"[{lo[1]:.0f}-{hi[1]:.0f}]  sun {mean[2]:.0f}°"
+        )
+    else:
+        head, colour, line = "inferred: collecting 6 s of h's observations", (255, 255, 255), ""
+    y0 = img.height - h + 2
+    draw.text((4, y0), head, fill=colour, font=font)
+    draw.text((4, y0 + 12), line, fill=colour, font=font)
+    truth = (
+        f"true: fog {true.fog_density:.0f}  rain {true.precipitation:.0f}  "
+        f"sun {true.sun_altitude_angle:.0f}°"
+    )
+    draw.text((4, y0 + 24), truth, fill=(200, 200, 200), font=font)
+    return img
 
 
 class _Recorder:
@@ -81,6 +122,8 @@ class _Recorder:
             image = draw_boxes(frame.rgb[0], box, labels, scale=self.scale, lane_points=polylines)
             record = getattr(self.inner, "step_record", None)
             rec = record() if record is not None else {}
+            if "env_mean" in rec:  # the recorder shows the true weather; the observer never saw it
+                image = _env_overlay(image, rec, world.weathers[0])
             if "set_lower" in rec:  # a corrected observer: add the lane-frame inset
                 inset = lane_inset(
                     world.x[0],  # the recorder draws the truth; the observer never saw it
@@ -116,16 +159,25 @@ def run_episode_files(
     every: int = 4,
     scale: int = 2,
     progress: bool = True,
+    environment: bool = True,
 ) -> EpisodeFiles:
     """Run the grid scenario ``track-weather-controller`` with ``observer``; write the files.
 
     With the ``corrected`` observer (``contract``: a file or a shipped name), every GIF frame
-    also shows a lane-frame inset with the predicted set and the corrector's choice.
+    also shows a lane-frame inset with the predicted set and the corrector's choice, and (with
+    ``environment``) the inferred environment from the shipped estimator.
     """
+    from percorr.experiments.corrected import CorrectedObserver
+
     scenario = grid_scenario(track, weather, controller)
     world = World([scenario])
     ctrl = make_batch_controller([scenario.controller])
-    rec = _Recorder(make_observer(observer, contract), every=every, scale=scale)
+    obs = make_observer(observer, contract)
+    if environment and isinstance(obs, CorrectedObserver):
+        from percorr.contracts.environment import EnvironmentMonitor, load_environment_estimator
+
+        obs.environment = EnvironmentMonitor(load_environment_estimator(), world.dt)
+    rec = _Recorder(obs, every=every, scale=scale)
     total = int(np.ceil(scenario.timeout / world.dt))
     with Progress(total, f"episode {scenario.name}", enabled=progress) as bar:
         log: EpisodeLog = run_closed_loop(
