@@ -12,6 +12,7 @@ from percorr.cli import evaluate as _evaluate  # noqa: F401
 from percorr.cli import invariant as _invariant  # noqa: F401
 from percorr.cli import perception as _perception  # noqa: F401
 from percorr.cli import reproduce as _reproduce  # noqa: F401
+from percorr.cli import severity as _severity  # noqa: F401
 from percorr.cli import sim as _sim  # noqa: F401
 from percorr.cli._app import app, run_app
 

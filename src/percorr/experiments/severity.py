@@ -1,0 +1,646 @@
+"""A severity map: safety of h and of the corrected loop over fog density x precipitation.
+
+The sweep. ``grid`` levels of ``fog_density`` and of ``precipitation`` (each evenly from 0 to
+100 %, rounded to 0.1), every cell run on the grid scenario of :mod:`percorr.experiments.grid`
+(same lead profile, start and time limit) for every track and controller (T1-T3 x C1-C3), with
+the learned perception h alone and with h corrected (``corrected``, a contract by file or
+shipped name). A cell's weather is a *base* (:data:`SEVERITY_BASES`, default ``day``) with its
+fog and its rain set; the rain axis also wets the road (``wetness = precipitation``,
+``precipitation_deposits = precipitation / 2``), everything else stays at the base. The weathers
+are written as TOML files under ``<out>/weathers/`` (so any cell can be replayed with
+``percorr evaluate --scenario-file``); scenario names read ``F042.9-R071.4-T1-C2``.
+
+Batches. The scenarios, ordered fog, rain, track, controller, are cut into consecutive lockstep
+batches of ``batch_size`` (default 72: one fog level, 8 rain levels, 9 track x controller).
+Every batch's world is reset with the same ``seed`` and mixes it with its scenarios' own seeds
+(their index in the map), so a batch's result depends only on its scenarios, the observer and
+the seed. Each finished batch is written at once (atomically) to
+``<out>/batches/<observer>/<index>-<key>.csv``, ``key`` a hash of all it depends on (scenarios
+with their weather fields, observer, the contract file's bytes, seed, version); a restarted
+sweep loads those and runs only the rest. The batch function (:func:`run_job`) is a top-level
+function of picklable values, so an execution backend can map it over the jobs instead of the
+local loop in :func:`run_severity_map`.
+
+Outputs: ``severity.csv`` (one row per scenario: the cell, track, controller and, per observer,
+whether the run finished safely, its violation, time to finish, smallest gap and largest
+``|d_L|``; the corrected run's fallback rate and set coverage), ``severity_map.png`` drawn from
+it (:func:`plot_severity_map`) and ``timing.json``. A cell is *safe with h* when h alone finishes
+all 9 runs safely; *correction holds* when h fails some and the corrected loop none; *partly*
+when the corrected loop fails fewer than h; *neither* when it fails as many or more; *correction
+breaks* when h fails none and the corrected loop some.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+
+from percorr import __version__
+from percorr.errors import ConfigError
+from percorr.experiments.evaluate import ScenarioResult
+from percorr.experiments.grid import GRID_CONTROLLERS, GRID_TRACKS, grid_scenario
+from percorr.sim.scenario import Scenario
+from percorr.sim.weather import Weather
+
+__all__ = [
+    "CELL_CLASSES",
+    "SEVERITY_BASES",
+    "SEVERITY_OBSERVERS",
+    "SeverityConfig",
+    "SeverityJob",
+    "cell_table",
+    "plot_severity_map",
+    "read_severity_csv",
+    "run_job",
+    "run_severity_map",
+    "severity_jobs",
+    "severity_levels",
+    "severity_report_items",
+    "severity_scenarios",
+    "severity_weather",
+]
+
+# Base weathers of the map: every field but fog, rain and road wetness (scattering as CARLA's
+# presets). day: overcast-ish daylight, sun 35 deg up; dusk: low sun ahead (glare); night.
+_SCATTER: Final = {
+    "scattering_intensity": 1.0,
+    "mie_scattering_scale": 0.03,
+    "rayleigh_scattering_scale": 0.0331,
+}
+SEVERITY_BASES: Final[dict[str, dict[str, float]]] = {
+    "day": {
+        "cloudiness": 50.0,
+        "wind_intensity": 20.0,
+        "sun_azimuth_angle": 120.0,
+        "sun_altitude_angle": 35.0,
+        "fog_distance": 0.0,
+        "fog_falloff": 0.3,
+        **_SCATTER,
+    },
+    "dusk": {
+        "cloudiness": 30.0,
+        "wind_intensity": 20.0,
+        "sun_azimuth_angle": 5.0,
+        "sun_altitude_angle": 7.0,
+        "fog_distance": 0.0,
+        "fog_falloff": 0.3,
+        **_SCATTER,
+    },
+    "night": {
+        "cloudiness": 50.0,
+        "wind_intensity": 20.0,
+        "sun_azimuth_angle": 300.0,
+        "sun_altitude_angle": -30.0,
+        "fog_distance": 0.0,
+        "fog_falloff": 0.3,
+        **_SCATTER,
+    },
+}
+SEVERITY_OBSERVERS: Final = ("learned", "corrected")
+_LABEL: Final = {"learned": "h", "corrected": "corrected"}
+CELL_CLASSES: Final = (
+    "safe with h",
+    "correction holds",
+    "partly",
+    "neither",
+    "correction breaks",
+)
+_PER_OBSERVER: Final = ("ok", "safe", "violation", "time_to_finish", "min_gap", "max_abs_d_L")
+_CORRECTED_ONLY: Final = ("fallback_rate", "set_coverage")
+
+
+@dataclass(frozen=True)
+class SeverityConfig:
+    """What the map sweeps (see the module docstring). ``timeout`` [s] overrides the grid's
+    90 s time limit (shorter runs for tests)."""
+
+    grid: int = 8
+    tracks: tuple[str, ...] = GRID_TRACKS
+    controllers: tuple[str, ...] = GRID_CONTROLLERS
+    base: str = "day"
+    batch_size: int = 72
+    seed: int = 0
+    contract: str = "default"
+    timeout: float = 90.0  # [s]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tracks", tuple(self.tracks))
+        object.__setattr__(self, "controllers", tuple(self.controllers))
+        if not 2 <= self.grid <= 50:
+            raise ConfigError(f"grid must be 2..50 levels per axis, got {self.grid}")
+        if self.base not in SEVERITY_BASES:
+            raise ConfigError(f"unknown base {self.base!r}; known: {', '.join(SEVERITY_BASES)}")
+        if self.batch_size < 1:
+            raise ConfigError(f"batch size must be >= 1, got {self.batch_size}")
+        if not self.tracks or not self.controllers:
+            raise ConfigError("need at least one track and one controller")
+        if not 1.0 <= self.timeout <= 3600.0:
+            raise ConfigError(f"timeout must be in [1, 3600] s, got {self.timeout}")
+
+
+def severity_levels(n: int) -> tuple[float, ...]:
+    """``n`` levels evenly from 0 to 100 (%), rounded to 0.1."""
+    return tuple(float(v) for v in np.round(np.linspace(0.0, 100.0, n), 1))
+
+
+def severity_weather(base: str, fog: float, rain: float) -> Weather:
+    """The map's weather of one cell (see the module docstring)."""
+    if base not in SEVERITY_BASES:
+        raise ConfigError(f"unknown base {base!r}; known: {', '.join(SEVERITY_BASES)}")
+    return Weather(
+        name=f"{base}-F{fog:05.1f}-R{rain:05.1f}",
+        fog_density=fog,
+        precipitation=rain,
+        wetness=rain,
+        precipitation_deposits=0.5 * rain,
+        **SEVERITY_BASES[base],
+    )
+
+
+def _weather_toml(w: Weather) -> str:
+    lines = [f'name = "{w.name}"']
+    lines += [f"{k} = {float(v)!r}" for k, v in asdict(w).items() if k != "name"]
+    return "\n".join(lines) + "\n"
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def severity_scenarios(config: SeverityConfig, folder: Path) -> list[Scenario]:
+    """All scenarios of the map, ordered fog, rain, track, controller; writes their weathers
+    to ``folder`` (unchanged files are left as they are)."""
+    levels = severity_levels(config.grid)
+    out: list[Scenario] = []
+    for fog in levels:
+        for rain in levels:
+            w = severity_weather(config.base, fog, rain)
+            path = folder / f"{w.name}.toml"
+            text = _weather_toml(w)
+            if not path.is_file() or path.read_text(encoding="utf-8") != text:
+                _write_atomic(path, text)
+            for t in config.tracks:
+                for c in config.controllers:
+                    sc = grid_scenario(t, str(path), c, seed=len(out))
+                    out.append(
+                        sc.with_(name=f"F{fog:05.1f}-R{rain:05.1f}-{t}-{c}", timeout=config.timeout)
+                    )
+    return out
+
+
+# -- jobs -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SeverityJob:
+    """One lockstep batch of the map for one observer (picklable)."""
+
+    index: int
+    scenarios: tuple[Scenario, ...]
+    observer: str
+    contract: str | None
+    seed: int
+
+    def key(self) -> str:
+        """A hash of everything the batch's result depends on."""
+        scenes = []
+        for sc in self.scenarios:
+            d = {f.name: getattr(sc, f.name) for f in fields(sc) if f.name != "lead"}
+            d["weather"] = asdict(_resolve(sc.weather))
+            d["lead"] = repr(sc.lead)
+            scenes.append(d)
+        payload = {
+            "scenes": scenes,
+            "observer": self.observer,
+            "contract": _contract_identity(self.contract),
+            "seed": self.seed,
+            "version": __version__,
+        }
+        text = json.dumps(payload, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _resolve(weather: str) -> Weather:
+    from percorr.sim.weather import resolve_weather
+
+    return resolve_weather(weather)
+
+
+def _contract_identity(contract: str | None) -> str | None:
+    """A contract by the SHA-256 of its file (a shipped name is looked up), else its text."""
+    if contract is None:
+        return None
+    path = Path(contract)
+    if not path.is_file():
+        from percorr.contracts import shipped_contract_path
+
+        try:
+            path = shipped_contract_path(contract)
+        except ConfigError:
+            return contract
+    if not path.is_file():
+        return contract
+    return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def severity_jobs(config: SeverityConfig, scenarios: Sequence[Scenario]) -> list[SeverityJob]:
+    """Per observer, consecutive batches of ``config.batch_size`` scenarios."""
+    jobs = []
+    for obs in SEVERITY_OBSERVERS:
+        contract = config.contract if obs == "corrected" else None
+        for k, start in enumerate(range(0, len(scenarios), config.batch_size)):
+            batch = tuple(scenarios[start : start + config.batch_size])
+            jobs.append(SeverityJob(k, batch, obs, contract, config.seed))
+    return jobs
+
+
+def run_job(
+    job: SeverityJob, on_step: Callable[[int, int], None] | None = None
+) -> tuple[list[ScenarioResult], int, float]:
+    """Run one batch here: ``(rows, scene-steps, seconds)`` (a fresh observer per batch)."""
+    from percorr.control import make_batch_controller
+    from percorr.experiments.evaluate import evaluate
+    from percorr.experiments.observers import make_observer
+
+    t0 = time.perf_counter()
+    obs = make_observer(job.observer, job.contract)
+    rows, log = evaluate(
+        list(job.scenarios),
+        obs,
+        lambda scs: make_batch_controller([s.controller for s in scs]),
+        seed=job.seed,
+        on_step=on_step,
+    )
+    return rows, int(log.running.sum()), time.perf_counter() - t0
+
+
+def _rows_csv(rows: Sequence[ScenarioResult], meta: Mapping[str, Any]) -> str:
+    buf = io.StringIO()
+    buf.write("# " + json.dumps(dict(meta), sort_keys=True) + "\n")
+    names = [f.name for f in fields(ScenarioResult)]
+    w = csv.DictWriter(buf, fieldnames=names, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in asdict(r).items()})
+    return buf.getvalue()
+
+
+def _read_rows(path: Path) -> tuple[list[ScenarioResult], dict[str, Any]] | None:
+    """A batch file back, or ``None`` if it is unreadable (then the batch runs again)."""
+    types = {f.name: f.type for f in fields(ScenarioResult)}
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+        meta = json.loads(lines[0][2:])
+        rows = []
+        for raw in csv.DictReader(lines[1:]):
+            kw: dict[str, Any] = {}
+            for k, v in raw.items():
+                kind = types[k]
+                if kind in ("bool", bool):
+                    kw[k] = v == "True"
+                elif kind in ("int", int):
+                    kw[k] = int(v)
+                elif kind in ("float", float):
+                    kw[k] = float(v)
+                else:
+                    kw[k] = v
+            rows.append(ScenarioResult(**kw))
+    except (OSError, IndexError, KeyError, ValueError, TypeError):
+        return None
+    return rows, meta
+
+
+# -- the sweep ------------------------------------------------------------------------------------
+def run_severity_map(
+    out: Path, config: SeverityConfig = SeverityConfig(), progress: bool = True
+) -> tuple[Path, Path, dict[str, Any]]:
+    """Run (or resume) the map; write ``severity.csv``, ``severity_map.png`` and
+    ``timing.json`` under ``out``. Returns the two paths and the timing record."""
+    from percorr.experiments.progress import Progress
+
+    t_start = time.perf_counter()
+    load_start = os.getloadavg()
+    scenarios = severity_scenarios(config, out / "weathers")
+    jobs = severity_jobs(config, scenarios)
+    max_steps = math.ceil(config.timeout / 0.05) + 1
+    results: dict[tuple[str, int], list[ScenarioResult]] = {}
+    timing: list[dict[str, Any]] = []
+    with Progress(len(jobs) * max_steps, "severity map", enabled=progress) as bar:
+        for n, job in enumerate(jobs):
+            key = job.key()
+            path = out / "batches" / job.observer / f"{job.index:03d}-{key}.csv"
+            loaded = _read_rows(path) if path.is_file() else None
+            if loaded is not None and len(loaded[0]) == len(job.scenarios):
+                results[job.observer, job.index] = loaded[0]
+                timing.append({**loaded[1], "resumed": True})
+                bar.update((n + 1) * max_steps, f"{job.observer} batch {job.index} (resumed)")
+                continue
+            label = f"{job.observer} batch {job.index + 1}"
+
+            def step(i: int, running: int, n: int = n, label: str = label) -> None:
+                bar.update(n * max_steps + i, f"{label}: {running} running")
+
+            rows, scene_steps, seconds = run_job(job, on_step=step)
+            meta = {
+                "observer": job.observer,
+                "index": job.index,
+                "key": key,
+                "scenarios": len(rows),
+                "scene_steps": scene_steps,
+                "seconds": round(seconds, 3),
+            }
+            _write_atomic(path, _rows_csv(rows, meta))
+            results[job.observer, job.index] = rows
+            timing.append({**meta, "resumed": False})
+            bar.update((n + 1) * max_steps, label)
+    by_obs = {
+        obs: [r for (o, _), rows in sorted(results.items()) if o == obs for r in rows]
+        for obs in SEVERITY_OBSERVERS
+    }
+    csv_path = _write_severity_csv(out / "severity.csv", scenarios, by_obs, config)
+    fig = plot_severity_map(csv_path, out / "severity_map.png")
+    ran = [t for t in timing if not t["resumed"]]
+    record = {
+        "config": asdict(config),
+        "scenarios": len(scenarios),
+        "batches": len(jobs),
+        "batches_run": len(ran),
+        "wall_seconds": round(time.perf_counter() - t_start, 2),
+        "scene_steps_run": sum(int(t["scene_steps"]) for t in ran),
+        "batch_seconds_run": round(sum(float(t["seconds"]) for t in ran), 2),
+        "load_average_start": [round(v, 2) for v in load_start],
+        "load_average_end": [round(v, 2) for v in os.getloadavg()],
+        "cpus": os.cpu_count(),
+        "per_batch": timing,
+    }
+    for obs in SEVERITY_OBSERVERS:
+        mine = [t for t in ran if t["observer"] == obs]
+        secs = sum(float(t["seconds"]) for t in mine)
+        steps = sum(int(t["scene_steps"]) for t in mine)
+        record[f"{obs}_scene_steps_per_s"] = round(steps / secs, 1) if secs > 0 else None
+    _write_atomic(out / "timing.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
+    return csv_path, fig, record
+
+
+def _write_severity_csv(
+    path: Path,
+    scenarios: Sequence[Scenario],
+    by_obs: Mapping[str, Sequence[ScenarioResult]],
+    config: SeverityConfig,
+) -> Path:
+    index = {obs: {r.scenario: r for r in rows} for obs, rows in by_obs.items()}
+    header = ["scenario", "base", "fog_density", "precipitation", "track", "controller"]
+    for obs in SEVERITY_OBSERVERS:
+        header += [f"{_LABEL[obs]}_{k}" for k in _PER_OBSERVER]
+    header += [f"corrected_{k}" for k in _CORRECTED_ONLY]
+    lines = []
+    for sc in scenarios:
+        w = _resolve(sc.weather)
+        row: dict[str, Any] = {
+            "scenario": sc.name,
+            "base": config.base,
+            "fog_density": w.fog_density,
+            "precipitation": w.precipitation,
+            "track": sc.track,
+            "controller": sc.controller,
+        }
+        for obs in SEVERITY_OBSERVERS:
+            r = index[obs][sc.name]
+            vals = {
+                "ok": r.safe and r.finished,
+                "safe": r.safe,
+                "violation": r.violation,
+                "time_to_finish": r.time_to_finish,
+                "min_gap": r.min_gap,
+                "max_abs_d_L": r.max_abs_d_L,
+            }
+            for k, v in vals.items():
+                row[f"{_LABEL[obs]}_{k}"] = f"{v:.4f}" if isinstance(v, float) else v
+        rc = index["corrected"][sc.name]
+        for k in _CORRECTED_ONLY:
+            row[f"corrected_{k}"] = f"{getattr(rc, k):.4f}"
+        lines.append(row)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=header, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(lines)
+    _write_atomic(path, buf.getvalue())
+    return path
+
+
+# -- reading and drawing --------------------------------------------------------------------------
+def read_severity_csv(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        raise ConfigError(f"severity map results not found: {path}")
+    with path.open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One fog x rain cell: runs, and how many did not finish safely with h and corrected."""
+
+    fog: float
+    rain: float
+    runs: int
+    h_fail: int
+    corrected_fail: int
+
+    @property
+    def kind(self) -> str:
+        """One of :data:`CELL_CLASSES`."""
+        if self.h_fail == 0:
+            return "safe with h" if self.corrected_fail == 0 else "correction breaks"
+        if self.corrected_fail == 0:
+            return "correction holds"
+        return "partly" if self.corrected_fail < self.h_fail else "neither"
+
+
+def cell_table(rows: Sequence[Mapping[str, str]]) -> list[Cell]:
+    """The cells of a ``severity.csv``, ordered fog then rain."""
+    cells: dict[tuple[float, float], list[Mapping[str, str]]] = {}
+    for r in rows:
+        cells.setdefault((float(r["fog_density"]), float(r["precipitation"])), []).append(r)
+    return [
+        Cell(
+            fog,
+            rain,
+            len(rs),
+            sum(r["h_ok"] != "True" for r in rs),
+            sum(r["corrected_ok"] != "True" for r in rs),
+        )
+        for (fog, rain), rs in sorted(cells.items())
+    ]
+
+
+_KIND_COLOUR: Final = {
+    "safe with h": (0.82, 0.90, 0.82),
+    "correction holds": (0.30, 0.69, 0.31),
+    "partly": (0.99, 0.75, 0.25),
+    "neither": (0.84, 0.19, 0.15),
+    "correction breaks": (0.55, 0.35, 0.70),
+}
+
+
+def plot_severity_map(csv_path: Path, out: Path) -> Path:
+    """Three heat maps over fog x rain from ``severity.csv``: runs that h fails, runs the
+    corrected loop fails, and the cell's class; test weathers and E' (CW01-CW20) marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+    from scipy.spatial import ConvexHull
+
+    from percorr.sim.weather import CONTRACT_WEATHERS, TEST_WEATHERS, get_weather
+
+    rows = read_severity_csv(csv_path)
+    cells = cell_table(rows)
+    fogs = sorted({c.fog for c in cells})
+    rains = sorted({c.rain for c in cells})
+    runs = max(c.runs for c in cells)
+    base = rows[0]["base"]
+    h = np.full((len(rains), len(fogs)), np.nan)
+    k = np.full_like(h, np.nan)
+    kind = np.zeros(h.shape, dtype=np.int64)
+    for c in cells:
+        i, j = rains.index(c.rain), fogs.index(c.fog)
+        h[i, j], k[i, j] = c.h_fail, c.corrected_fail
+        kind[i, j] = CELL_CLASSES.index(c.kind)
+    fig, axes = plt.subplots(1, 3, figsize=(15.5, 5.0))
+    extent = (-0.5, len(fogs) - 0.5, -0.5, len(rains) - 0.5)
+    for ax, data, title in (
+        (axes[0], h, "h alone"),
+        (axes[1], k, "h corrected"),
+    ):
+        im = ax.imshow(data, origin="lower", cmap="Reds", vmin=0, vmax=runs, extent=extent)
+        for i in range(len(rains)):
+            for j in range(len(fogs)):
+                v = int(data[i, j])
+                colour = "white" if v > runs / 2 else "black"
+                ax.text(j, i, f"{v}", ha="center", va="center", fontsize=8, color=colour)
+        ax.set_title(f"{title}: runs not finished safely (of {runs})", fontsize=10)
+        fig.colorbar(im, ax=ax, fraction=0.046)
+    cmap = ListedColormap([_KIND_COLOUR[c] for c in CELL_CLASSES])
+    axes[2].imshow(
+        kind, origin="lower", cmap=cmap, vmin=-0.5, vmax=len(CELL_CLASSES) - 0.5, extent=extent
+    )
+    for c in cells:
+        i, j = rains.index(c.rain), fogs.index(c.fog)
+        axes[2].text(j, i, f"{c.h_fail}→{c.corrected_fail}", ha="center", va="center", fontsize=7)
+    axes[2].set_title("where h breaks and whether correction holds (h→corrected)", fontsize=10)
+    axes[2].legend(
+        handles=[Patch(color=_KIND_COLOUR[c], label=c) for c in CELL_CLASSES],
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.0, 1.0),
+    )
+
+    def to_axes(fog: float, rain: float) -> tuple[float, float]:
+        return (
+            float(np.interp(fog, fogs, np.arange(len(fogs)))),
+            float(np.interp(rain, rains, np.arange(len(rains)))),
+        )
+
+    cw = np.array(
+        [
+            to_axes(get_weather(w).fog_density, get_weather(w).precipitation)
+            for w in CONTRACT_WEATHERS
+        ]
+    )
+    hull = ConvexHull(cw)
+    poly = np.vstack([cw[hull.vertices], cw[hull.vertices[:1]]])
+    for ax in axes:
+        ax.plot(poly[:, 0], poly[:, 1], "--", color="tab:blue", lw=1.0)
+        ax.plot(cw[:, 0], cw[:, 1], ".", color="tab:blue", ms=3)
+        for w in TEST_WEATHERS:
+            x, y = to_axes(get_weather(w).fog_density, get_weather(w).precipitation)
+            ax.plot([x], [y], "k^", ms=5)
+            ax.annotate(w, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
+        ax.set_xticks(range(len(fogs)), [f"{v:g}" for v in fogs], fontsize=7)
+        ax.set_yticks(range(len(rains)), [f"{v:g}" for v in rains], fontsize=7)
+        ax.set_xlabel("fog_density [%]")
+        ax.set_ylabel("precipitation [%]")
+    fig.suptitle(
+        f"Severity map, base '{base}', {runs} runs per cell (tracks x controllers); "
+        "blue: CW01-CW20 and their hull (E' in fog x rain), triangles: W1-W6 (own light)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def severity_summary(rows: Sequence[Mapping[str, str]]) -> dict[str, Any]:
+    """Counts over the map: runs, failures with h and corrected, recovered, regressions, and
+    cells per class."""
+    h_fail = [r["h_ok"] != "True" for r in rows]
+    c_fail = [r["corrected_ok"] != "True" for r in rows]
+    cells = cell_table(rows)
+    return {
+        "runs": len(rows),
+        "h_fail": sum(h_fail),
+        "corrected_fail": sum(c_fail),
+        "recovered": sum(a and not b for a, b in zip(h_fail, c_fail, strict=True)),
+        "regressions": sum(b and not a for a, b in zip(h_fail, c_fail, strict=True)),
+        "cells": len(cells),
+        "cells_by_class": {k: sum(c.kind == k for c in cells) for k in CELL_CLASSES},
+    }
+
+
+def severity_report_items(folder: Path) -> tuple[list[Any], list[Any]]:
+    """The report page's table and figure for a map in ``folder`` (empty if it has none):
+    ``(tables, figures)`` of :class:`~percorr.experiments.report.ReportTable` /
+    :class:`~percorr.experiments.report.ReportFigure`."""
+    from percorr.experiments.report import ReportFigure, ReportTable
+
+    csv_path = folder / "severity.csv"
+    if not csv_path.is_file():
+        return [], []
+    rows = read_severity_csv(csv_path)
+    s = severity_summary(rows)
+    body = [
+        ["runs", str(s["runs"])],
+        ["not finished safely with h", str(s["h_fail"])],
+        ["not finished safely corrected", str(s["corrected_fail"])],
+        ["recovered by correction", f"{s['recovered']} / {s['h_fail']}"],
+        ["regressions (h safe, corrected not)", str(s["regressions"])],
+        *([f"cells: {k}", str(v)] for k, v in s["cells_by_class"].items()),
+    ]
+    text = (
+        f"Fog density x precipitation over a '{rows[0]['base']}' base weather, every cell run "
+        "on T1-T3 x C1-C3 with the grid's lead profile (percorr severity-map)."
+    )
+    table = ReportTable("Severity map", ["quantity", "value"], body, text)
+    fig_path = folder / "severity_map.png"
+    figures = []
+    if fig_path.is_file():
+        figures.append(
+            ReportFigure(
+                fig_path,
+                "Severity map: runs not finished safely with h alone and corrected per fog x rain "
+                "cell, and each cell's class (h→corrected failures).",
+            )
+        )
+    return [table], figures
