@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from percorr.experiments.episode import run_episode_files
-from percorr.experiments.evaluate import evaluate_batch, safety_table, write_results_csv
+from percorr.experiments.evaluate import safety_table
 from percorr.experiments.figures import contact_sheet, draw_boxes
-from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS, scenario_grid
-from percorr.experiments.observers import make_observer
+from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS
 from percorr.sim.scenario import Scenario
 from percorr.sim.track import resolve_track
 from percorr.sim.world import World
 
-__all__ = ["reproduce", "write_contact_sheet"]
+__all__ = ["REPRODUCE_CONTRACTS", "reproduce", "summary_lines", "write_contact_sheet"]
+
+# The contracts whose corrected runs ``reproduce`` reports: the shipped default first (its tables
+# are Tables I-II), then the paper-preset BNN fitted the same way.
+REPRODUCE_CONTRACTS = ("default", "paper_bnn")
 
 
 def write_contact_sheet(
@@ -78,12 +82,16 @@ def write_contact_sheet(
     return out
 
 
-def _evaluate_grid(observer: str, out: Path, seed: int) -> Iterator[str]:
-    rows = evaluate_batch(scenario_grid(), make_observer(observer), seed=seed)
-    path = write_results_csv(rows, out / "evaluate" / observer / "results.csv")
-    yield f"== 54 scenarios with the {observer} observer"
+def _evaluate_grid(
+    observer: str, out: Path, seed: int, contract: str | None = None
+) -> Iterator[str]:
+    from percorr.experiments.experiment import run_observer
+
+    rows, path = run_observer(observer, out, seed=seed, contract=contract)
+    label = f"{observer} observer" + (f" (contract {contract})" if contract else "")
+    yield f"== 54 scenarios with the {label}"
     yield safety_table(rows)
-    yield f"wrote {path}"
+    yield f"wrote {path} and {path.with_name('traces.npz')}"
 
 
 def _perception_report(out: Path, seed: int) -> Iterator[str]:
@@ -114,8 +122,105 @@ def _invariant_set(out: Path, seed: int) -> Iterator[str]:
     yield f"wrote {out / 'invariant' / 'invariant_set.png'}"
 
 
+def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]:
+    """The corrected runs, conformance, the tables, the figures and the report."""
+    from percorr.experiments.experiment import (
+        collect_test_weathers,
+        conformance_stage,
+        corrected_label,
+        pick_figure3_scenario,
+        write_figures,
+        write_html_report,
+        write_tables,
+    )
+
+    yield "== conformance: pairs collected as D is, in the test weathers W1-W6 (not in D)"
+    test_sets = collect_test_weathers(out)
+    conf = conformance_stage(out, contracts, test_sets)
+    for c, entry in conf.items():
+        tw = entry["test_weathers"]
+        per = ", ".join(f"{w} {v:.3f}" for w, v in entry["per_weather"].items())
+        yield (
+            f"contract {c}: coverage on W1-W6 {tw['coverage']:.3f} "
+            f"[{tw['ci_low']:.3f}, {tw['ci_high']:.3f}] (n = {tw['n']}); {per}"
+        )
+    for c in contracts:
+        yield from _evaluate_grid("corrected", out, seed, contract=c)
+    main = write_tables(out, contracts, conf)
+    yield "== the paper's experiment (Tables I-II in results/tables/, summary.json)"
+    yield from summary_lines(main)
+    figures = list(write_figures(out, contracts[0]))
+    ev = out / "evaluate"
+    name = pick_figure3_scenario(
+        ev / "perfect" / "results.csv",
+        ev / "learned" / "results.csv",
+        ev / corrected_label(contracts[0]) / "results.csv",
+    )
+    track, weather, ctrl = name.split("-")
+    ep = run_episode_files(
+        track,
+        weather,
+        ctrl,
+        "corrected",
+        out / "episode",
+        seed=seed,
+        contract=contracts[0],
+        scale=3,
+        every=6,
+    )
+    yield ep.summary()
+    figures.append(
+        (
+            ep.gif,
+            f"{name} corrected: h's detections and lanes, and a lane-frame inset with the "
+            "predicted set (blue box), h's reading (green) and the corrector's choice (blue dot)",
+        )
+    )
+    report = write_html_report(out, contracts, figures, seed=seed)
+    for path, _ in figures:
+        yield f"wrote {path}"
+    yield f"wrote {report}"
+
+
+def summary_lines(s: dict[str, Any]) -> Iterator[str]:
+    """The printed summary: ours beside the paper's."""
+    p = s["paper"]
+    yield (
+        f"unsafe with h: {s['unsafe_with_h']}/{s['scenarios']} (paper {p['unsafe_with_h']}); "
+        f"recovered by correction: {s['recovered']}/{s['unsafe_with_h']} "
+        f"(paper {p['recovered']}/{p['unsafe_with_h']}); "
+        f"regressions: {s['regressions']} (paper {p['regressions']})"
+    )
+    yield (
+        f"mean time-to-finish increase over the recovered: {s['mean_time_increase_pct']:.1f} % "
+        f"(paper {p['mean_time_increase_pct']} %)"
+    )
+    conf = s.get("conformance", {}).get("test_weathers")
+    if conf:
+        yield (
+            f"conformance on the test weathers: {conf['coverage']:.3f} "
+            f"[{conf['ci_low']:.3f}, {conf['ci_high']:.3f}] (paper "
+            f"{p['conformance_test_weathers']:.3f})"
+        )
+    unrec = s["unrecovered"]
+    if unrec:
+        yield (
+            f"not recovered: {len(unrec)}; of these, the true state left the predicted set "
+            f"before the violation in {s['unrecovered_with_set_miss_before_violation']}"
+        )
+    for c, other in s.get("by_contract", {}).items():
+        yield (
+            f"with contract {c}: recovered {other['recovered']}/{other['unsafe_with_h']}, "
+            f"regressions {other['regressions']}"
+        )
+
+
 def reproduce(
-    out: Path, seed: int = 0, learned: bool = True, invariant: bool = True
+    out: Path,
+    seed: int = 0,
+    learned: bool = True,
+    invariant: bool = True,
+    contracts: Sequence[str] = REPRODUCE_CONTRACTS,
 ) -> Iterator[str]:
     """Run the stages and yield report lines as they finish."""
     out.mkdir(parents=True, exist_ok=True)
@@ -141,3 +246,5 @@ def reproduce(
         yield from _evaluate_grid("learned", out, seed)
         fig1 = run_episode_files("T1", "W2", "C1", "learned", out / "episode", seed=seed)
         yield fig1.summary()
+        if contracts:
+            yield from _correction(out, seed, contracts)
