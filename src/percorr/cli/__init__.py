@@ -9,6 +9,7 @@ from percorr.cli import collect as _collect  # noqa: F401
 from percorr.cli import contracts as _contracts  # noqa: F401
 from percorr.cli import environment as _environment  # noqa: F401
 from percorr.cli import evaluate as _evaluate  # noqa: F401
+from percorr.cli import falsify as _falsify  # noqa: F401
 from percorr.cli import invariant as _invariant  # noqa: F401
 from percorr.cli import perception as _perception  # noqa: F401
 from percorr.cli import reproduce as _reproduce  # noqa: F401

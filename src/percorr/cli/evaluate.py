@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from percorr.cli._app import app, fail, parse_names
+
+if TYPE_CHECKING:
+    from percorr.experiments.backends import BatchResult
+    from percorr.experiments.evaluate import ScenarioResult
+    from percorr.sim.scenario import Scenario
 
 
 @app.command()
@@ -27,6 +34,14 @@ def evaluate(
         None, help="TOML file of custom [[scenario]] tables."
     ),
     seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
+    backend: str = typer.Option(
+        "local", help="local (this process) or ray (Ray tasks; RAY_ADDRESS or a local Ray)."
+    ),
+    batch_size: int = typer.Option(
+        0,
+        help="Scenarios per lockstep batch (0: all in one). With batches or --backend ray the "
+        "run is a sweep: finished batches are kept in OUT/batches and a rerun resumes.",
+    ),
 ) -> None:
     """Run scenarios batched with one observer; print the safety table, write results.csv.
 
@@ -50,7 +65,48 @@ def evaluate(
         chosen = scenario_grid()
     if contract and observer != "corrected":
         fail("--contract applies only to --observer corrected")
-    rows = evaluate_batch(chosen, make_observer(observer, contract or None), seed=seed)
+    if batch_size < 0:
+        fail(f"--batch-size must be >= 0, got {batch_size}")
+    if backend == "local" and batch_size == 0:
+        rows = evaluate_batch(chosen, make_observer(observer, contract or None), seed=seed)
+    else:
+        rows = _sweep(chosen, observer, contract or None, seed, backend, batch_size, out)
     path = write_results_csv(rows, out / "results.csv")
     typer.echo(safety_table(rows))
     typer.echo(f"wrote {path}")
+
+
+def _sweep(
+    chosen: Sequence[Scenario],
+    observer: str,
+    contract: str | None,
+    seed: int,
+    backend: str,
+    size: int,
+    out: Path,
+) -> list[ScenarioResult]:
+    """The scenarios as a resumable sweep of batches on a backend (same rows, same order)."""
+    from percorr.experiments.backends import (
+        ObserverSpec,
+        make_backend,
+        run_sweep,
+        split_batches,
+        sweep_rows,
+    )
+    from percorr.experiments.progress import Progress
+
+    jobs = split_batches(chosen, size)
+    spec = ObserverSpec.create(observer, contract)
+    runner = make_backend(backend)
+    try:
+        with Progress(len(jobs), f"evaluate [{observer}] {len(jobs)} batches on {backend}") as bar:
+            count = [0]
+
+            def step(result: BatchResult, resumed: bool) -> None:
+                count[0] += 1
+                bar.update(count[0], "resumed" if resumed else "")
+
+            results = run_sweep(jobs, spec, seed, runner, out / "batches", on_result=step)
+    finally:
+        runner.close()
+    return sweep_rows(results)
