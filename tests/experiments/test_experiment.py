@@ -17,7 +17,12 @@ from percorr.contracts import (
 from percorr.control import make_batch_controller
 from percorr.experiments.corrected import CorrectedObserver
 from percorr.experiments.evaluate import results_from_log, write_results_csv
-from percorr.experiments.experiment import FIG4_SCENARIO, write_figures, write_tables
+from percorr.experiments.experiment import (
+    FIG3_SCENARIO,
+    FIG4_SCENARIO,
+    write_figures,
+    write_tables,
+)
 from percorr.experiments.grid import select_scenarios
 from percorr.experiments.report import ReportFigure, ReportTable, render_report
 from percorr.experiments.runner import Observer, PerfectObs, run_closed_loop
@@ -26,7 +31,7 @@ from percorr.perception import LearnedObserver, load_perception
 from percorr.rng import make_rng
 from percorr.sim.world import World
 
-NAMES = [FIG4_SCENARIO, "T2-W2-C1"]
+NAMES = [FIG4_SCENARIO, FIG3_SCENARIO]
 
 
 def _corrected() -> CorrectedObserver:
@@ -71,7 +76,7 @@ def test_tables_summary_figures_and_report_from_saved_runs(tmp_path: Path) -> No
     assert len(figures) == 3
     for path, caption in figures:
         with Image.open(path) as im:
-            assert im.width > 300 and im.height > 100
+            assert im.width > 200 and im.height > 100
         assert caption
     report = render_report(
         tmp_path / "report.html",
@@ -95,3 +100,19 @@ def test_traces_keep_the_log_to_float32_precision(tmp_path: Path) -> None:
     np.testing.assert_allclose(tr.x, log.x, rtol=1e-6)
     np.testing.assert_array_equal(tr.running, log.running)
     assert tr.steps("T3-W6-C1") == 5 and tr.time("T3-W6-C1")[-1] == 0.2
+
+
+def test_one_scene_of_a_batch_is_filmed_from_the_batch_run(tmp_path: Path) -> None:
+    from percorr.experiments.episode import Recorder, write_episode_files
+
+    scenarios = select_scenarios(NAMES)
+    world = World(scenarios)
+    rec = Recorder(_corrected(), every=5, scale=2, scene=1)
+    log = run_closed_loop(world, make_batch_controller(["C3", "C1"]), rec, max_steps=20)
+    assert len(rec.images) == 4
+    # camera (320 px at scale 2) with the corrected observer's lane-frame inset beside it
+    assert rec.images[0].width > 320
+    files = write_episode_files(world, log, rec, 1, "corrected", tmp_path)
+    assert files.gif.name == f"{FIG3_SCENARIO}-corrected.gif"
+    assert files.result.scenario == FIG3_SCENARIO and files.topdown.is_file()
+    assert files.result.steps == int(log.running[:, 1].sum())

@@ -32,7 +32,7 @@ from percorr.sim.weather import Weather
 from percorr.sim.world import World
 from percorr.types import FloatArray
 
-__all__ = ["EpisodeFiles", "run_episode_files"]
+__all__ = ["EpisodeFiles", "Recorder", "run_episode_files", "write_episode_files"]
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,11 @@ class EpisodeFiles:
         )
 
 
-def _env_overlay(image: Image.Image, rec: dict[str, FloatArray], true: Weather) -> Image.Image:
-    """Write the inferred environment of scene 0 (and the true weather) over the image's foot."""
+def _env_overlay(
+    image: Image.Image, rec: dict[str, FloatArray], true: Weather, i: int = 0
+) -> Image.Image:
+    """Write the inferred environment of scene ``i`` (and the true weather) over the image's
+    foot."""
     img = image.copy()
     draw = ImageDraw.Draw(img, "RGBA")
     try:
@@ -64,9 +67,9 @@ def _env_overlay(image: Image.Image, rec: dict[str, FloatArray], true: Weather) 
         font = ImageFont.load_default()
     h = 40
     draw.rectangle([0, img.height - h, img.width, img.height], fill=(0, 0, 0, 150))
-    mean, lo, hi = rec["env_mean"][0], rec["env_lower"][0], rec["env_upper"][0]
+    mean, lo, hi = rec["env_mean"][i], rec["env_lower"][i], rec["env_upper"][i]
     if np.all(np.isfinite(mean)):
-        out = bool(rec["env_outside"][0] > 0.5)
+        out = bool(rec["env_outside"][i] > 0.5)
         head = "inferred (6 s of h): " + ("OUTSIDE E'" if out else "in E'")
         colour = (255, 90, 90) if out else (255, 255, 255)
         line = (
@@ -86,14 +89,20 @@ def _env_overlay(image: Image.Image, rec: dict[str, FloatArray], true: Weather) 
     return img
 
 
-class _Recorder:
-    """Wraps an observer and keeps annotated frames for the GIF."""
+class Recorder:
+    """Wraps an observer and keeps annotated frames of one scene (``scene``) for a GIF.
 
-    def __init__(self, inner: Observer, every: int, scale: int = 3) -> None:
+    Every ``every``-th step while that scene runs, the frame is drawn with h's detections and
+    lanes and, for a corrected observer, the lane-frame inset of its set and choice. The other
+    scenes of the batch run on unrecorded, so one scene of a batched evaluation can be filmed.
+    """
+
+    def __init__(self, inner: Observer, every: int, scale: int = 3, scene: int = 0) -> None:
         self.inner = inner
         self.name = inner.name
         self.every = every
         self.scale = scale
+        self.scene = scene
         self.images: list[Image.Image] = []
         self._step = 0
 
@@ -103,7 +112,8 @@ class _Recorder:
         self.images = []
 
     def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
-        keep = self._step % self.every == 0
+        i = self.scene
+        keep = self._step % self.every == 0 and not bool(world.done[i])
         self._step += 1
         y, frame = self.inner.observe(world, keep or need_frame)
         if keep:
@@ -114,23 +124,23 @@ class _Recorder:
             lanes = getattr(self.inner, "last_lanes", None)
             labels: list[str] = []
             if boxes is not None and conf is not None:
-                box = np.asarray(boxes)[0:1]
-                labels = [f"car {float(np.asarray(conf)[0]):.2f}"]
+                box = np.asarray(boxes)[i : i + 1]
+                labels = [f"car {float(np.asarray(conf)[i]):.2f}"]
             else:
                 box = np.full((1, 4), np.nan)
-            polylines = list(lanes[0]) if lanes else []
-            image = draw_boxes(frame.rgb[0], box, labels, scale=self.scale, lane_points=polylines)
+            polylines = list(lanes[i]) if lanes else []
+            image = draw_boxes(frame.rgb[i], box, labels, scale=self.scale, lane_points=polylines)
             record = getattr(self.inner, "step_record", None)
             rec = record() if record is not None else {}
             if "env_mean" in rec:  # the recorder shows the true weather; the observer never saw it
-                image = _env_overlay(image, rec, world.weathers[0])
+                image = _env_overlay(image, rec, world.weathers[i], i)
             if "set_lower" in rec:  # a corrected observer: add the lane-frame inset
                 inset = lane_inset(
-                    world.x[0],  # the recorder draws the truth; the observer never saw it
-                    rec["y_h"][0],
-                    rec["set_lower"][0],
-                    rec["set_upper"][0],
-                    rec["x_hat"][0],
+                    world.x[i],  # the recorder draws the truth; the observer never saw it
+                    rec["y_h"][i],
+                    rec["set_lower"][i],
+                    rec["set_upper"][i],
+                    rec["x_hat"][i],
                     height=image.height,
                 )
                 image = side_by_side(image, inset)
@@ -177,27 +187,41 @@ def run_episode_files(
         from percorr.contracts.environment import EnvironmentMonitor, load_environment_estimator
 
         obs.environment = EnvironmentMonitor(load_environment_estimator(), world.dt)
-    rec = _Recorder(obs, every=every, scale=scale)
+    rec = Recorder(obs, every=every, scale=scale)
     total = int(np.ceil(scenario.timeout / world.dt))
     with Progress(total, f"episode {scenario.name}", enabled=progress) as bar:
         log: EpisodeLog = run_closed_loop(
             world, ctrl, rec, seed=seed, on_step=lambda i, n: bar.update(i)
         )
-    result = results_from_log([scenario], log, observer)[0]
+    return write_episode_files(world, log, rec, 0, observer, out, fps=fps)
+
+
+def write_episode_files(
+    world: World,
+    log: EpisodeLog,
+    rec: Recorder,
+    index: int,
+    label: str,
+    out: Path,
+    fps: float = 20.0,
+) -> EpisodeFiles:
+    """The GIF of ``rec`` and a top-down plot of scene ``index`` of a finished run."""
+    scenario = world.scenarios[index]
+    result = results_from_log([scenario], _scene_log(log, index), label)[0]
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"{scenario.name}-{observer}"
-    gif = save_gif(rec.images, out / f"{stem}.gif", fps=fps / every)
-    trk = world.tracks[0]
+    stem = f"{scenario.name}-{label}"
+    gif = save_gif(rec.images, out / f"{stem}.gif", fps=fps / rec.every)
+    trk = world.tracks[index]
     s = np.linspace(-10.0, trk.length + 60.0, 600)
     centre = np.stack(trk.pose_at(s), axis=-1)
-    alive = np.concatenate([[True], log.running[:, 0]])
-    ego_xy = log.ego_pose[alive, 0, :2]
-    lead_xy = log.lead_pose[alive, 0, :2]
+    alive = np.concatenate([[True], log.running[:, index]])
+    ego_xy = log.ego_pose[alive, index, :2]
+    lead_xy = log.lead_pose[alive, index, :2]
     events = []
     if result.violation in ("collision", "lane_departure"):
         events.append((float(ego_xy[-1, 0]), float(ego_xy[-1, 1]), result.violation))
     status = "finished" if result.finished else result.violation
-    title = f"{scenario.name} with the {observer} observer: {status}"
+    title = f"{scenario.name} with the {label} observer: {status}"
     topdown = plot_topdown(
         centre,
         trk.lane_width,
@@ -208,3 +232,20 @@ def run_episode_files(
         events=events,
     )
     return EpisodeFiles(gif=gif, topdown=topdown, result=result)
+
+
+def _scene_log(log: EpisodeLog, i: int) -> EpisodeLog:
+    """Scene ``i`` of a batched log as a batch of one."""
+    keep = slice(i, i + 1)
+    return EpisodeLog(
+        dt=log.dt,
+        x=log.x[:, keep],
+        y=log.y[:, keep],
+        u=log.u[:, keep],
+        ego_pose=log.ego_pose[:, keep],
+        lead_pose=log.lead_pose[:, keep],
+        running=log.running[:, keep],
+        outcome=log.outcome[keep],
+        end_time=log.end_time[keep],
+        extras={k: v[:, keep] for k, v in log.extras.items()},
+    )

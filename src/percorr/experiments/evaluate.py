@@ -174,9 +174,10 @@ def evaluate(
     make_controller: Callable[[Sequence[Scenario]], object],
     seed: int = 0,
     on_step: Callable[[int, int], None] | None = None,
+    world: World | None = None,
 ) -> tuple[list[ScenarioResult], EpisodeLog]:
     """Run all ``scenarios`` as one batch with ``observer``; returns rows and the raw log."""
-    world = World(scenarios)
+    world = world if world is not None else World(scenarios)
     controller = make_controller(scenarios)
     log = run_closed_loop(world, controller, observer, seed=seed, on_step=on_step)  # type: ignore[arg-type]
     return results_from_log(scenarios, log, observer.name), log
@@ -315,9 +316,16 @@ def safety_table(rows: Sequence[ScenarioResult]) -> str:
 
 
 def evaluate_batch_log(
-    scenarios: Sequence[Scenario], observer: Observer, seed: int = 0, progress: bool = True
+    scenarios: Sequence[Scenario],
+    observer: Observer,
+    seed: int = 0,
+    progress: bool = True,
+    world: World | None = None,
 ) -> tuple[list[ScenarioResult], EpisodeLog]:
-    """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar."""
+    """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar.
+
+    ``world``: a world built from ``scenarios`` to run in (to inspect it afterwards); by default
+    a new one."""
     from percorr.control import make_batch_controller
     from percorr.experiments.progress import Progress
 
@@ -330,6 +338,7 @@ def evaluate_batch_log(
             lambda scs: make_batch_controller([s.controller for s in scs]),
             seed=seed,
             on_step=lambda i, n: bar.update(i, f"{n} running"),
+            world=world,
         )
 
 

@@ -23,6 +23,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from percorr.experiments.corrected import CorrectedObserver
 from percorr.experiments.evaluate import (
     ScenarioResult,
     evaluate_batch_log,
@@ -36,17 +37,20 @@ from percorr.experiments.traces import load_trace, save_trace
 
 __all__ = [
     "CONFORMANCE_PAIRS",
+    "FIG3_SCENARIO",
     "FIG4_SCENARIO",
     "collect_test_weathers",
     "conformance_stage",
     "corrected_label",
-    "pick_figure3_scenario",
     "run_observer",
     "write_figures",
     "write_tables",
 ]
 
 FIG4_SCENARIO = "T1-W6-C3"  # the paper's Figure 4 scenario
+# Figure 3 and the corrected film show one scenario fixed in advance (not picked by its outcome):
+# the curved track in the mid-severity weather W3, with the first controller.
+FIG3_SCENARIO = "T1-W3-C1"
 CONFORMANCE_PAIRS = 1800  # pairs collected in the six test weathers (about 300 each)
 CONFORMANCE_SEED = 1  # collection seed of the test-weather pairs (D itself uses seed 0)
 
@@ -126,16 +130,42 @@ def corrected_label(contract: str) -> str:
 
 
 def run_observer(
-    observer: str, out: Path, seed: int = 0, contract: str | None = None, progress: bool = True
+    observer: str,
+    out: Path,
+    seed: int = 0,
+    contract: str | None = None,
+    progress: bool = True,
+    film: str | None = None,
+    environment: bool = False,
 ) -> tuple[list[ScenarioResult], Path]:
-    """Evaluate the 54 scenarios with ``observer``; write ``results.csv`` and ``traces.npz``."""
+    """Evaluate the 54 scenarios with ``observer``; write ``results.csv`` and ``traces.npz``.
+
+    ``film``: a scenario whose run is also written as a GIF (with the corrected observer's
+    lane-frame inset) and a top-down plot under ``out/episode``, from this very batch run, so
+    that the film shows the run the tables count. ``environment``: a corrected observer also
+    records the inferred weather (shown in the film; the correction is unchanged).
+    """
+    from percorr.experiments.episode import Recorder, write_episode_files
+    from percorr.sim.world import World
+
     scenarios = scenario_grid()
     label = corrected_label(contract or DEFAULT_CONTRACT) if observer == "corrected" else observer
     obs = make_observer(observer, contract) if observer == "corrected" else make_observer(observer)
-    rows, log = evaluate_batch_log(scenarios, obs, seed=seed, progress=progress)
+    if environment and isinstance(obs, CorrectedObserver):
+        from percorr.contracts.environment import EnvironmentMonitor, load_environment_estimator
+
+        obs.environment = EnvironmentMonitor(load_environment_estimator(), 0.05)
+    names = [s.name for s in scenarios]
+    recorder = Recorder(obs, every=6, scale=3, scene=names.index(film)) if film else None
+    world = World(scenarios)
+    rows, log = evaluate_batch_log(
+        scenarios, recorder or obs, seed=seed, progress=progress, world=world
+    )
     folder = out / "evaluate" / label
     path = write_results_csv(rows, folder / "results.csv")
-    save_trace(log, [s.name for s in scenarios], folder / "traces.npz")
+    save_trace(log, names, folder / "traces.npz")
+    if recorder is not None:
+        write_episode_files(world, log, recorder, recorder.scene, label, out / "episode")
     return rows, path
 
 
@@ -177,17 +207,6 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def pick_figure3_scenario(perfect: Path, learned: Path, corrected: Path) -> str:
-    """The scenario Figure 3 shows: the first one (in grid order, test weathers W1-W5 first)
-    that h alone fails and correction recovers; else the first that h fails."""
-    rows = compare(read_results(perfect), read_results(learned), read_results(corrected))
-    unsafe = [c for c in rows if not (c.learned.safe and c.learned.finished)]
-    recovered = [c for c in unsafe if c.corrected.safe and c.corrected.finished]
-    pool = recovered or unsafe or rows
-    order = sorted(pool, key=lambda c: (c.perfect.weather, c.perfect.track, c.perfect.controller))
-    return order[0].name
-
-
 def write_figures(out: Path, contract: str = DEFAULT_CONTRACT) -> Iterator[tuple[Path, str]]:
     """Figures 3 and 4 and the safety grid from saved traces; yields ``(path, caption)``."""
     from percorr.experiments.paper_figures import (
@@ -202,7 +221,7 @@ def write_figures(out: Path, contract: str = DEFAULT_CONTRACT) -> Iterator[tuple
     rows = compare(*(read_results(f) for f in files))
     grid = plot_safety_grid(rows, out / "figures" / "safety_grid.png")
     yield grid, "Safety of every scenario with h*, with h alone and with h corrected (Table I)."
-    name = pick_figure3_scenario(*files)
+    name = FIG3_SCENARIO
     corrected = load_trace(ev / label / "traces.npz")
     row = next(c for c in rows if c.name == name)
     status = "finished safely" if row.corrected.finished else row.corrected.violation
@@ -216,7 +235,7 @@ def write_figures(out: Path, contract: str = DEFAULT_CONTRACT) -> Iterator[tuple
         fig3,
         (
             f"Figure 3 — {name} with correction: the true value (red), h's observation (green), "
-            "the predicted set M^-1(y) (shaded) and the corrector's choice (blue line)."
+            "the predicted set M^-1(y) (shaded) and the corrector's choice (blue)."
         ),
     )
     perfect = load_trace(ev / "perfect" / "traces.npz")

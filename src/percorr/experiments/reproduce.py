@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from percorr.experiments.episode import run_episode_files
 from percorr.experiments.evaluate import safety_table
 from percorr.experiments.figures import contact_sheet, draw_boxes
 from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS
@@ -83,15 +82,25 @@ def write_contact_sheet(
 
 
 def _evaluate_grid(
-    observer: str, out: Path, seed: int, contract: str | None = None
+    observer: str,
+    out: Path,
+    seed: int,
+    contract: str | None = None,
+    film: str | None = None,
+    environment: bool = False,
 ) -> Iterator[str]:
     from percorr.experiments.experiment import run_observer
 
-    rows, path = run_observer(observer, out, seed=seed, contract=contract)
+    rows, path = run_observer(
+        observer, out, seed=seed, contract=contract, film=film, environment=environment
+    )
     label = f"{observer} observer" + (f" (contract {contract})" if contract else "")
     yield f"== 54 scenarios with the {label}"
     yield safety_table(rows)
     yield f"wrote {path} and {path.with_name('traces.npz')}"
+    if film:
+        label = path.parent.name
+        yield f"wrote {out / 'episode' / f'{film}-{label}.gif'} and its top-down plot"
 
 
 def _perception_report(out: Path, seed: int) -> Iterator[str]:
@@ -125,10 +134,10 @@ def _invariant_set(out: Path, seed: int) -> Iterator[str]:
 def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]:
     """The corrected runs, conformance, the tables, the figures and the report."""
     from percorr.experiments.experiment import (
+        FIG3_SCENARIO,
         collect_test_weathers,
         conformance_stage,
         corrected_label,
-        pick_figure3_scenario,
         write_figures,
         write_html_report,
         write_tables,
@@ -145,35 +154,26 @@ def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]
             f"[{tw['ci_low']:.3f}, {tw['ci_high']:.3f}] (n = {tw['n']}); {per}"
         )
     for c in contracts:
-        yield from _evaluate_grid("corrected", out, seed, contract=c)
+        main_run = c == contracts[0]
+        yield from _evaluate_grid(
+            "corrected",
+            out,
+            seed,
+            contract=c,
+            film=FIG3_SCENARIO if main_run else None,
+            environment=main_run,
+        )
     main = write_tables(out, contracts, conf)
     yield "== the paper's experiment (Tables I-II in results/tables/, summary.json)"
     yield from summary_lines(main)
     figures = list(write_figures(out, contracts[0]))
-    ev = out / "evaluate"
-    name = pick_figure3_scenario(
-        ev / "perfect" / "results.csv",
-        ev / "learned" / "results.csv",
-        ev / corrected_label(contracts[0]) / "results.csv",
-    )
-    track, weather, ctrl = name.split("-")
-    ep = run_episode_files(
-        track,
-        weather,
-        ctrl,
-        "corrected",
-        out / "episode",
-        seed=seed,
-        contract=contracts[0],
-        scale=3,
-        every=6,
-    )
-    yield ep.summary()
+    gif = out / "episode" / f"{FIG3_SCENARIO}-{corrected_label(contracts[0])}.gif"
     figures.append(
         (
-            ep.gif,
-            f"{name} corrected: h's detections and lanes, and a lane-frame inset with the "
-            "predicted set (blue box), h's reading (green) and the corrector's choice (blue dot)",
+            gif,
+            f"{FIG3_SCENARIO} corrected (the run counted in Table I): h's detections and lanes, "
+            "the inferred weather, and a lane-frame inset with the predicted set (blue box), "
+            "h's reading (green) and the corrector's choice (blue dot)",
         )
     )
     report = write_html_report(out, contracts, figures, seed=seed)
@@ -228,9 +228,7 @@ def reproduce(
         list(GRID_TRACKS), list(GRID_WEATHERS), out / "sheet.png", seed=seed
     )
     yield f"wrote {sheet}"
-    ep = run_episode_files("T1", "W3", "C1", "perfect", out / "episode", seed=seed)
-    yield ep.summary()
-    yield from _evaluate_grid("perfect", out, seed)
+    yield from _evaluate_grid("perfect", out, seed, film="T1-W3-C1")
     if invariant:
         yield from _invariant_set(out, seed)
     if learned:
@@ -243,8 +241,6 @@ def reproduce(
             learned=True,
         )
         yield f"wrote {sheet_h}"
-        yield from _evaluate_grid("learned", out, seed)
-        fig1 = run_episode_files("T1", "W2", "C1", "learned", out / "episode", seed=seed)
-        yield fig1.summary()
+        yield from _evaluate_grid("learned", out, seed, film="T1-W2-C1")
         if contracts:
             yield from _correction(out, seed, contracts)
