@@ -14,9 +14,10 @@ own scenario seeds (``SeedSequence([seed, *scenario seeds])``), never with the j
 the worker that ran it, the order in which jobs finished or whether the sweep was resumed. The
 split into batches is part of the sweep (:func:`split_batches`), identical on every backend, so
 the local and the Ray backend give the same results bit for bit. (A scene's result does depend
-on its batch-mates: the batch shares one render generator, and the contract's batched network
-passes round differently for different batch sizes, by about 1e-14 m. Re-batching the same
-scenarios is therefore a different sweep.)
+on its batch-mates: the batch shares one render generator, and batched numerics round
+differently for other batch sizes: states moved by about 1e-14 m in a corrected batch of 3
+against 6, and a scene alone in a batch of one saw other observations of h than in a batch of
+six, with the same render noise. Re-batching the same scenarios is therefore a different sweep.)
 
 Files. A scenario may name weather or track TOML files; a job carries their text
 (:attr:`BatchJob.files`) and a contract file travels inside the :class:`ObserverSpec`, so that
