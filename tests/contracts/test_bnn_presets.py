@@ -41,7 +41,7 @@ def test_paper_preset_is_unchanged_and_default_is_its_own_recipe():
     assert p.predict_env and not p.keep_best
     d = make_estimator("bnn", "default").config
     assert d == BNNEstimator.preset("default").config != p
-    assert (d.hidden, d.prior_sigma, d.batch_size, d.predict_env) == ((32, 128, 16), 0.3, 32, True)
+    assert (d.hidden, d.prior_sigma, d.batch_size, d.predict_env) == ((32, 128, 16), 0.3, 32, False)
     assert d.init_sigma == 1e-3 and d.kl_scaling == "elbo" and d.kl_weight == 1.0
     assert d.likelihood == "gaussian" and d.keep_best
     with pytest.raises(ConfigError, match="kl_scaling"):

@@ -49,8 +49,10 @@ def fit_ppc(
 ) -> None:
     """Fit a preimage perception contract on D, calibrate it, and save it.
 
-    The shipped default contract is rebuilt from `percorr collect` output by the command in
-    its card (`percorr/data/contracts/default.json`, key "command") and in the README.
+    The shipped default contract is rebuilt from `percorr collect` output (in the repository
+    root) with: percorr fit-ppc D.parquet --method bnn --preset default --state theta,d_L,d_F
+    --split default --seed 0 --confidence-level 0.9 --out src/percorr/data/contracts/default.pt
+    --card src/percorr/data/contracts/default.json (the command is also in the card).
     """
     from percorr.contracts import load_dataset, make_estimator, save_contract
     from percorr.rng import make_rng

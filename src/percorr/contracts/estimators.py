@@ -17,8 +17,8 @@ arithmetic is done in normalised units (training mean and standard deviation per
 target column); ``fit`` is the only step that draws random numbers (weights, shuffles and the
 frozen noise banks used for prediction), so ``conformalize`` and ``predict_set`` are
 deterministic functions of their inputs. ``fit(..., validation=(Y_val, X_val, E_val))`` records
-a validation loss every 10 epochs (``val_loss``) and, for presets with ``keep_best``, keeps the
-weights of the epoch with the lowest one.
+a validation loss on the state columns every 10 epochs (``val_loss``) and, for presets with
+``keep_best``, keeps the weights of the epoch with the lowest one.
 
 Estimators:
 
@@ -27,7 +27,8 @@ Estimators:
   samples). Preset ``paper`` is the paper's recipe as torchbnn runs it (loss = MSE +
   ``kl_weight`` * per-parameter mean KL, posterior std initialised at the prior's 0.3); preset
   ``default`` is a variational-inference recipe that trains (posterior std initialised small,
-  Gaussian likelihood, KL scaled by 1/n as in the ELBO, predicted noise added to the samples).
+  Gaussian likelihood, KL scaled by 1/n as in the ELBO, predicted noise added to the samples,
+  state outputs only).
 * :class:`MCDropoutEstimator` - MLP with dropout kept on at prediction (frozen masks).
 * :class:`DeepEnsembleEstimator` - M MLPs with Gaussian (mean, variance) heads; samples drawn
   from the equal-weight mixture with a frozen standard-normal bank.
@@ -202,7 +203,9 @@ _BASELINE_PRESETS: dict[str, dict[str, Any]] = {
 # does. "default": the same network trained as variational inference usually is (Blundell et al.
 # 2015): posterior std initialised small, so early weight noise does not swamp the signal; KL
 # summed and divided by n (the ELBO) next to a Gaussian likelihood that also learns the noise
-# level; lr 1e-3; the best validation epoch kept. See benchmarks/bnn_collapse.md.
+# level; lr 1e-3; the best validation epoch kept; state outputs only (on D the environment
+# outputs made the validation NLL of the state worse, -2.2 against -2.8 nats). See
+# benchmarks/bnn_collapse_D.md.
 _BNN_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "default": {
@@ -213,6 +216,7 @@ _BNN_PRESETS: dict[str, dict[str, Any]] = {
         "lr": 1e-3,
         "epochs": 500,
         "keep_best": True,
+        "predict_env": False,
     },
     "fast": dict(_FAST),
 }
@@ -600,12 +604,18 @@ class BNNEstimator(PPCEstimator):
 
         val_fn = None
         if val is not None:
-            fv, tv, ev = val
+            fv, tv, _ = val
+            dx = tv.shape[1]
 
             def val_fn() -> float:  # one pass with its own fixed noise: training RNG untouched
+                # The data term on the state columns only: the contract is about x, and the
+                # environment outputs (discrete weather values) can drive a Gaussian NLL to
+                # extremes that say nothing about the state.
                 vgen = torch.Generator().manual_seed(0)
                 out = _nets.bnn_forward_torch(fv, mu, log_sigma, lay, vgen)
-                return float(self._data_term(out, tv, ev))
+                if self._gaussian:
+                    return float(_nets.gaussian_nll(out[:, : 2 * dx], tv))
+                return float(torch.nn.functional.mse_loss(out[:, :dx], tv))
 
         log = _nets.minibatch_train(
             [mu, log_sigma],

@@ -12,7 +12,8 @@ more fields changed, trained on the same split with the same seed. Recorded per 
   the layer's weights; and the training MSE of the mean network on the state columns
   (normalised units: 1.0 = predicting the mean);
 * at the end: held-out coverage of the raw sample hull and of the calibrated box (Clopper-Pearson
-  95 %), the calibrated set size (geometric-mean side in training-std units) and training time.
+  95 %), the set sizes (geometric-mean side in training-std units, ``d_F`` sides opened at the
+  cap counted up to the cap) and training time.
 
 Run: ``python -m percorr.experiments.bnn_diagnosis --out benchmarks/bnn_collapse`` (synthetic data
 by default, ``--data D.parquet`` for a collected data set).
@@ -70,9 +71,17 @@ VARIANTS: tuple[Variant, ...] = (
         "small start and the ELBO's KL, MSE data term",
     ),
     Variant(
+        "default, with e outputs",
+        {
+            **{k: v for k, v in BNNEstimator.presets["default"].items() if k != "epochs"},
+            "predict_env": True,
+        },
+        "the default recipe, but also regressing e (as the paper)",
+    ),
+    Variant(
         "default",
         {k: v for k, v in BNNEstimator.presets["default"].items() if k != "epochs"},
-        "the default preset's recipe: small start, ELBO, Gaussian likelihood, lr 1e-3",
+        "the default preset's recipe: small start, ELBO, Gaussian likelihood, lr 1e-3, x only",
     ),
 )
 
@@ -157,9 +166,10 @@ def run_variant(
         x_names=train.x_names,
         e_names=train.e_names,
     )
-    raw = conformance(est.predict_set(test.Y, calibrated=False), test.X)
+    tf = est.transform
+    raw = conformance(est.predict_set(test.Y, calibrated=False), test.X, transform=tf)
     est.conformalize(cal.Y, cal.X, confidence_level=confidence_level)
-    calib = conformance(est.predict_set(test.Y), test.X)
+    calib = conformance(est.predict_set(test.Y), test.X, transform=tf)
     end = traj[-1]
     summary = {
         "variant": variant.name,
@@ -169,10 +179,10 @@ def run_variant(
         **{k: end[k] for k in end if k.startswith("dead_")},
         "snr_last": end[f"snr_l{len(est.config.hidden)}"],
         "raw_coverage": round(raw.coverage, 3),
-        "raw_size_std": float(f"{raw.mean_size:.3g}"),
+        "raw_size_std": float(f"{raw.mean_size_capped:.3g}"),
         "cal_coverage": round(calib.coverage, 3),
         "cal_ci": f"[{calib.ci_low:.3f}, {calib.ci_high:.3f}]",
-        "cal_size_std": round(calib.mean_size, 3),
+        "cal_size_std": round(calib.mean_size_capped, 3),
         "train_s": round(est.fit_seconds, 1),
     }
     log(f"  {variant.name}: {summary}")
@@ -227,7 +237,9 @@ def run_diagnosis(
         f"{where}; weights seed {seed + 2}; confidence level 0.9. Dead = ReLU output zero on "
         ">= 99 % of 500 training inputs under the mean network; snr = median over the layer's "
         "units of (std over inputs of the mean pre-activation) / (mean std of the weight noise "
-        "in it); train_mse_x in normalised units (1.0 = predicting the mean). One torch thread."
+        "in it); train_mse_x in normalised units (1.0 = predicting the mean); sizes: "
+        "geometric-mean box side in training-std units, d_F sides opened at the 100 m cap "
+        "counted up to the cap. One torch thread."
     )
     write_table(summaries, stem, "BNN collapse: one change to the paper recipe at a time", notes)
     write_table(

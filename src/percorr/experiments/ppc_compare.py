@@ -78,10 +78,11 @@ def _row(
         "coverage": round(rep.coverage, 4),
         "ci_low": round(rep.ci_low, 4),
         "ci_high": round(rep.ci_high, 4),
-        "mean_set_size_std": round(rep.mean_size, 4),
-        "width_theta_rad": round(float(rep.mean_width[0]), 4),
-        "width_d_L_m": round(float(rep.mean_width[1]), 4),
-        "width_d_F_m": round(float(rep.mean_width[2]), 3),
+        "mean_set_size_std": round(rep.mean_size_capped, 4),
+        "width_theta_rad": round(float(rep.mean_width_bounded[0]), 4),
+        "width_d_L_m": round(float(rep.mean_width_bounded[1]), 4),
+        "width_d_F_m": round(float(rep.mean_width_bounded[2]), 3),
+        "d_F_open_share": round(float(rep.open_share[2]), 4),
         "nll": round(nll, 3),
         "train_s": round(train_s, 1),
         "latency_p50_ms": round(p50, 3),
@@ -346,7 +347,9 @@ def _estimator_rows(
     for calibrated in (False, True):
         if calibrated:
             est.conformalize(cal.Y, cal.X, confidence_level=confidence_level)
-        rep = conformance(est.predict_set(test.Y, calibrated=calibrated), test.X)
+        rep = conformance(
+            est.predict_set(test.Y, calibrated=calibrated), test.X, transform=est.transform
+        )
         corr = RuntimeCorrector(est, acc_invariant_box(), calibrated=calibrated)
         with _one_thread():
             p50, p99 = correction_latency(corr, test.Y, ctx, repeats)
@@ -426,6 +429,7 @@ def run_comparison(
     over = {"epochs": 3} if quick else {}
     plan = [
         ("bnn (paper)", "bnn", "paper"),
+        ("bnn (default)", "bnn", "default"),
         ("mc_dropout", "mc_dropout", "default"),
         ("ensemble", "ensemble", "default"),
         ("cqr", "cqr", "default"),
@@ -469,7 +473,9 @@ def run_comparison(
         for calibrated in (False, True):
             if calibrated:
                 peer.conformalize(cal.Y, cal.X, confidence_level)
-            rep = conformance(peer.predict_set(te.Y, calibrated=calibrated), te.X)
+            rep = conformance(
+                peer.predict_set(te.Y, calibrated=calibrated), te.X, transform=peer.transform
+            )
             with _one_thread():
                 p50, p99 = correction_latency(
                     RuntimeCorrector(peer, acc_invariant_box()), te.Y, ctx, max(repeats // 10, 50)
@@ -507,7 +513,9 @@ def run_comparison(
         f"Synthetic data set (percorr.contracts.synthetic), n = {n}: 60% train / 20% calibration "
         f"/ 20% test, seed {seed}; confidence level {confidence_level}; coverage = true "
         "(theta, d_L, d_F) inside the box hull, with a Clopper-Pearson 95% interval; set size = "
-        "geometric-mean box side in training-std units; NLL = moment-matched Gaussian on 100 "
+        "geometric-mean box side in training-std units (d_F sides opened at the 100 m cap of the "
+        "contract transform measured up to the cap); widths over the sets not opened in that "
+        "column, d_F_open_share the share opened; NLL = moment-matched Gaussian on 100 "
         "fresh samples (normalised units, nats); latency = one observation through the whole "
         f"runtime module (predict_set + C_J + h*), N = 100. {machine}."
     )
