@@ -178,12 +178,34 @@ def test_hull_corner_makes_the_box_case_exact():
     hull = RuntimeCorrector(Box(), R).correct(np.zeros((1, 3)), ctx)
     # hull ∩ R: theta [-0.1, 0.05], d_L [-0.2, 0.3], d_F [8, 20]; the end terms are
     # 0.2 / (pi/2 - 0.1) = 0.136, 0.4 / (1.75 - 0.3) = 0.276, 0.4 / (8 - W) = 0.125, so only d_L
-    # moves to its end and the other columns stay at the centre of hull ∩ R
-    np.testing.assert_allclose(hull.x_hat[0, [THETA, D_L, D_F]], [-0.025, 0.3, 14.0])
+    # moves to its end and the other columns take the samples' median (0.005 rad, 16.5 m)
+    np.testing.assert_allclose(hull.x_hat[0, [THETA, D_L, D_F]], [0.005, 0.3, 16.5])
     assert hull.risk[0] == pytest.approx(0.4 / 1.45)
     samples_only = RuntimeCorrector(Box(), R, candidates="samples").correct(np.zeros((1, 3)), ctx)
     # samples only: the second sample is riskier (d_L = 0.1 m: 0.4 / 1.65 > 0.4 / 1.75)
     assert samples_only.index[0] == 1 and samples_only.x_hat[0, D_F] == 18.0
+
+
+def test_an_opened_gap_side_does_not_turn_the_hull_point_into_no_lead():
+    """A d_F side opened to 1000 m ("possibly out of view") must not put the hull point's gap
+    at the box midpoint (~500 m, which h* reports as no lead) while the samples see a lead."""
+
+    class Opened:
+        x_names = ("theta", "d_L", "d_F")
+
+        def predict_set(self, Y, *, calibrated=True):
+            lo = np.array([[-0.05, -0.8, 20.0]])
+            hi = np.array([[0.05, 0.8, 1000.0]])
+            s = np.array([[[0.0, 0.1, 30.0], [0.0, -0.1, 40.0], [0.01, 0.0, 50.0]]])
+            return SampleSet(s, lo, hi, self.x_names, np.ones(3))
+
+    res = RuntimeCorrector(Opened(), R).correct(np.zeros((1, 3)), np.zeros((1, 7)))
+    assert res.index[0] == 3  # the hull point: d_L at its end
+    assert abs(res.x_hat[0, D_L]) == pytest.approx(0.8)
+    assert res.x_hat[0, D_F] == pytest.approx(40.0)  # the samples' median, a lead in view
+    assert res.y_hat[0, 2] == pytest.approx(40.0)
+    point = RiskFunction.paper().riskiest_point(np.zeros((1, 7)), np.ones((1, 7)))
+    assert point[0, THETA] == 0.5  # without a centre, the box midpoint as before
 
 
 def test_runtime_uses_context_for_uncovered_columns():

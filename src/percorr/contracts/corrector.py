@@ -3,8 +3,9 @@
 ``C_J`` picks, among candidate states of ``M^-1(y)`` that lie inside the invariant set ``R``, one
 of largest risk ``J``. Candidates are the set's N samples and, with ``candidates="hull"``
 (default), up to two points of its box from :meth:`RiskFunction.riskiest_point` (a maximiser of
-``J`` over a box that moves only the riskiest column to its box end): that of the box, and, when
-``R`` is a :class:`BoxInvariantSet`, that of the box intersected with ``R``. The second makes
+``J`` over a box that moves only the riskiest column to its box end and leaves the others at the
+samples' median): that of the box, and, when ``R`` is a :class:`BoxInvariantSet`, that of the
+box intersected with ``R``. The second makes
 ``C_J`` the exact argmax of ``J`` over ``hull ∩ R`` for box-shaped ``R``; with
 ``candidates="samples"`` only the N samples are used, as in the paper.
 
@@ -198,12 +199,14 @@ class RuntimeCorrector:
             hi = base.copy()
             lo[:, cols] = pset.lower
             hi[:, cols] = pset.upper
-            cand[:, n] = self.risk.riskiest_point(lo, hi)
+            mid = base.copy()
+            mid[:, cols] = np.median(pset.samples, axis=1)
+            cand[:, n] = self.risk.riskiest_point(lo, hi, centre=mid)
             if self._box is not None:
                 clo = np.maximum(lo, self._box.lower)
                 chi = np.minimum(hi, self._box.upper)
                 ok = np.all(clo <= chi, axis=1)
-                corner = self.risk.riskiest_point(clo, chi)
+                corner = self.risk.riskiest_point(clo, chi, centre=mid)
                 cand[:, n + 1] = np.where(ok[:, None], corner, cand[:, n])
         return cand
 

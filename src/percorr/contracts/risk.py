@@ -118,18 +118,26 @@ class RiskFunction:
         np.divide(self._w, dist, out=term, where=dist > 0)
         return np.asarray(term.max(axis=-1))
 
-    def riskiest_point(self, lower: FloatArray, upper: FloatArray) -> FloatArray:
+    def riskiest_point(
+        self, lower: FloatArray, upper: FloatArray, centre: FloatArray | None = None
+    ) -> FloatArray:
         """``(..., D)``: a maximiser of ``J`` over the box ``[lower, upper]`` (same shape).
 
         Each weighted term is largest at the box end nearer its unsafe boundary (the distance is
         concave in ``x_i``), and ``J`` is the largest term, so the maximum of ``J`` over the box
-        is reached by moving just the column with the largest such term to that end. The point
-        returned does that and leaves every other column at the box centre: the least extreme
-        state among the maximisers of this form (ties go to the lowest column index).
+        is reached by moving just the column with the largest such term to that end; any value
+        of the other columns inside the box keeps ``J`` at that maximum. The point returned
+        moves that column (ties go to the lowest column index) and puts every other column at
+        ``centre`` (clipped into the box), by default the box's midpoint. A typical value such
+        as the samples' median is the better ``centre`` when a side of the box is very wide: the
+        midpoint of a gap interval opened to "possibly out of view" reads as no lead at all.
         """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
-        out = 0.5 * (lower + upper)
+        if centre is None:
+            out = 0.5 * (lower + upper)
+        else:
+            out = np.clip(np.asarray(centre, dtype=np.float64), lower, upper)
         if self._w.size == 0:
             return out
         act = self._act
