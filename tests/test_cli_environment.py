@@ -86,6 +86,7 @@ def test_fit_env_and_env_report(tmp_path: Path, capsys: pytest.CaptureFixture[st
         (["severity-map", "--base", "noon"], "unknown base"),
         (["severity-map", "--grid", "1"], "grid"),
         (["severity-map", "--contract", "nosuch"], "unknown shipped"),
+        (["severity-map", "--backend", "spark"], "unknown backend"),
     ],
 )
 def test_user_errors_are_one_line_and_exit_2(

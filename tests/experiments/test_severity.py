@@ -3,6 +3,7 @@ the report items."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -63,15 +64,14 @@ def test_weathers_levels_and_scenarios(tmp_path: Path) -> None:
     back = load_weather_toml(scs[-1].weather)
     assert back == severity_weather("day", 100.0, 100.0)
     jobs = severity_jobs(config, scs)
-    assert [(j.observer, len(j.scenarios)) for j in jobs[:5]] == [("learned", 4)] * 4 + [
-        ("learned", 2)
-    ]
-    assert jobs[0].contract is None and jobs[-1].contract == "default"
-    # the key follows what the result depends on, not where the files are
+    assert [len(j.scenarios) for j in jobs] == [4, 4, 4, 4, 2]
+    # the weather files travel with the jobs; their keys follow the content, not the folder
+    assert all(len(j.files) == 2 for j in jobs[:4])
     moved = severity_jobs(config, severity_scenarios(config, tmp_path / "elsewhere"))
-    assert moved[0].key() == jobs[0].key()
-    reseeded = severity_jobs(SeverityConfig(**{**config.__dict__, "seed": 1}), scs)
-    assert reseeded[0].key() != jobs[0].key()
+    from percorr.experiments.backends import ObserverSpec
+
+    spec = ObserverSpec.create("learned")
+    assert moved[0].key(spec, 0) == jobs[0].key(spec, 0) != jobs[0].key(spec, 1)
     with pytest.raises(ConfigError, match="unknown base"):
         SeverityConfig(base="noon")
     with pytest.raises(ConfigError, match="grid"):
@@ -108,6 +108,7 @@ def test_a_small_map_runs_resumes_and_draws(tmp_path: Path, contract_file: Path)
     assert all(r["h_violation"] == "timeout" and r["h_ok"] == "False" for r in rows)
     assert {r["corrected_violation"] for r in rows} == {"timeout"}
     assert timing["batches"] == 2 and timing["batches_run"] == 2
+    assert timing["contract_sha256"] == hashlib.sha256(contract_file.read_bytes()).hexdigest()
     assert timing["scene_steps_run"] == 2 * 4 * 30  # 30 steps of 0.05 s per run
     assert fig.stat().st_size > 10_000
     first = csv_path.read_bytes()
@@ -115,8 +116,8 @@ def test_a_small_map_runs_resumes_and_draws(tmp_path: Path, contract_file: Path)
     _, _, again = run_severity_map(out, config, progress=False)
     assert again["batches_run"] == 0 and csv_path.read_bytes() == first
     # a torn batch file is recomputed, bit for bit
-    (batch,) = (out / "batches" / "corrected").glob("*.csv")
-    batch.write_text("# {}\nscenario\n")
+    (batch,) = (out / "batches" / "corrected").glob("*.json")
+    batch.write_text("{")
     _, _, third = run_severity_map(out, config, progress=False)
     assert third["batches_run"] == 1 and csv_path.read_bytes() == first
     s = severity_summary(rows)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, parse_names
+from percorr.cli._app import app, fail, parse_names
 
 
 @app.command("severity-map")
@@ -22,10 +22,14 @@ def severity_map(
     batch_size: int = typer.Option(72, help="Scenarios per lockstep batch."),
     timeout: float = typer.Option(90.0, help="Time limit of every run [s]."),
     seed: int = typer.Option(0, help="Seed of every batch's world."),
+    backend: str = typer.Option(
+        "local", help="local (this process) or ray (Ray tasks; RAY_ADDRESS or a local Ray)."
+    ),
     progress: bool = typer.Option(True, help="Show progress on stderr."),
 ) -> None:
     """Run h and h corrected on every fog x rain cell x track x controller; write severity.csv,
     severity_map.png and timing.json. Resumable: batches already in OUT/batches are skipped."""
+    from percorr.experiments.backends import BACKENDS
     from percorr.experiments.observers import load_contract_spec
     from percorr.experiments.severity import (
         SeverityConfig,
@@ -44,8 +48,10 @@ def severity_map(
         contract=contract,
         timeout=timeout,
     )
+    if backend not in BACKENDS:
+        fail(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
     load_contract_spec(contract)  # a bad contract fails now, not after the h sweep
-    csv_path, fig, timing = run_severity_map(out, config, progress=progress)
+    csv_path, fig, timing = run_severity_map(out, config, progress=progress, backend=backend)
     s = severity_summary(read_severity_csv(csv_path))
     typer.echo(
         f"{s['runs']} runs in {s['cells']} cells: not finished safely with h {s['h_fail']}, "

@@ -11,15 +11,13 @@ are written as TOML files under ``<out>/weathers/`` (so any cell can be replayed
 ``percorr evaluate --scenario-file``); scenario names read ``F042.9-R071.4-T1-C2``.
 
 Batches. The scenarios, ordered fog, rain, track, controller, are cut into consecutive lockstep
-batches of ``batch_size`` (default 72: one fog level, 8 rain levels, 9 track x controller).
-Every batch's world is reset with the same ``seed`` and mixes it with its scenarios' own seeds
-(their index in the map), so a batch's result depends only on its scenarios, the observer and
-the seed. Each finished batch is written at once (atomically) to
-``<out>/batches/<observer>/<index>-<key>.csv``, ``key`` a hash of all it depends on (scenarios
-with their weather fields, observer, the contract file's bytes, seed, version); a restarted
-sweep loads those and runs only the rest. The batch function (:func:`run_job`) is a top-level
-function of picklable values, so an execution backend can map it over the jobs instead of the
-local loop in :func:`run_severity_map`.
+batches of ``batch_size`` (default 72: one fog level, 8 rain levels, 9 track x controller) and
+run on an execution backend (:mod:`percorr.experiments.backends`: ``local``, one batch after
+another here, or ``ray``). Every batch's world is reset with the same ``seed`` and mixes it with
+its scenarios' own seeds (their index in the map), so a batch's result depends only on its
+scenarios, the observer and the seed, on either backend. Each finished batch is kept at once
+(atomically) under ``<out>/batches/<observer>/``, named by a hash of all it depends on; a
+restarted map loads those and runs only the rest.
 
 Outputs: ``severity.csv`` (one row per scenario: the cell, track, controller and, per observer,
 whether the run finished safely, its violation, time to finish, smallest gap and largest
@@ -36,18 +34,16 @@ import csv
 import hashlib
 import io
 import json
-import math
 import os
 import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
 
-from percorr import __version__
 from percorr.errors import ConfigError
 from percorr.experiments.evaluate import ScenarioResult
 from percorr.experiments.grid import GRID_CONTROLLERS, GRID_TRACKS, grid_scenario
@@ -59,11 +55,9 @@ __all__ = [
     "SEVERITY_BASES",
     "SEVERITY_OBSERVERS",
     "SeverityConfig",
-    "SeverityJob",
     "cell_table",
     "plot_severity_map",
     "read_severity_csv",
-    "run_job",
     "run_severity_map",
     "severity_jobs",
     "severity_levels",
@@ -181,6 +175,7 @@ def _write_atomic(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes the file private; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -208,180 +203,100 @@ def severity_scenarios(config: SeverityConfig, folder: Path) -> list[Scenario]:
     return out
 
 
-# -- jobs -----------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SeverityJob:
-    """One lockstep batch of the map for one observer (picklable)."""
-
-    index: int
-    scenarios: tuple[Scenario, ...]
-    observer: str
-    contract: str | None
-    seed: int
-
-    def key(self) -> str:
-        """A hash of everything the batch's result depends on."""
-        scenes = []
-        for sc in self.scenarios:
-            d = {f.name: getattr(sc, f.name) for f in fields(sc) if f.name != "lead"}
-            d["weather"] = asdict(_resolve(sc.weather))
-            d["lead"] = repr(sc.lead)
-            scenes.append(d)
-        payload = {
-            "scenes": scenes,
-            "observer": self.observer,
-            "contract": _contract_identity(self.contract),
-            "seed": self.seed,
-            "version": __version__,
-        }
-        text = json.dumps(payload, sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:20]
-
-
-def _resolve(weather: str) -> Weather:
-    from percorr.sim.weather import resolve_weather
-
-    return resolve_weather(weather)
-
-
-def _contract_identity(contract: str | None) -> str | None:
-    """A contract by the SHA-256 of its file (a shipped name is looked up), else its text."""
-    if contract is None:
-        return None
-    path = Path(contract)
-    if not path.is_file():
-        from percorr.contracts import shipped_contract_path
-
-        try:
-            path = shipped_contract_path(contract)
-        except ConfigError:
-            return contract
-    if not path.is_file():
-        return contract
-    return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def severity_jobs(config: SeverityConfig, scenarios: Sequence[Scenario]) -> list[SeverityJob]:
-    """Per observer, consecutive batches of ``config.batch_size`` scenarios."""
-    jobs = []
-    for obs in SEVERITY_OBSERVERS:
-        contract = config.contract if obs == "corrected" else None
-        for k, start in enumerate(range(0, len(scenarios), config.batch_size)):
-            batch = tuple(scenarios[start : start + config.batch_size])
-            jobs.append(SeverityJob(k, batch, obs, contract, config.seed))
-    return jobs
-
-
-def run_job(
-    job: SeverityJob, on_step: Callable[[int, int], None] | None = None
-) -> tuple[list[ScenarioResult], int, float]:
-    """Run one batch here: ``(rows, scene-steps, seconds)`` (a fresh observer per batch)."""
-    from percorr.control import make_batch_controller
-    from percorr.experiments.evaluate import evaluate
-    from percorr.experiments.observers import make_observer
-
-    t0 = time.perf_counter()
-    obs = make_observer(job.observer, job.contract)
-    rows, log = evaluate(
-        list(job.scenarios),
-        obs,
-        lambda scs: make_batch_controller([s.controller for s in scs]),
-        seed=job.seed,
-        on_step=on_step,
-    )
-    return rows, int(log.running.sum()), time.perf_counter() - t0
-
-
-def _rows_csv(rows: Sequence[ScenarioResult], meta: Mapping[str, Any]) -> str:
-    buf = io.StringIO()
-    buf.write("# " + json.dumps(dict(meta), sort_keys=True) + "\n")
-    names = [f.name for f in fields(ScenarioResult)]
-    w = csv.DictWriter(buf, fieldnames=names, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in asdict(r).items()})
-    return buf.getvalue()
-
-
-def _read_rows(path: Path) -> tuple[list[ScenarioResult], dict[str, Any]] | None:
-    """A batch file back, or ``None`` if it is unreadable (then the batch runs again)."""
-    types = {f.name: f.type for f in fields(ScenarioResult)}
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-        meta = json.loads(lines[0][2:])
-        rows = []
-        for raw in csv.DictReader(lines[1:]):
-            kw: dict[str, Any] = {}
-            for k, v in raw.items():
-                kind = types[k]
-                if kind in ("bool", bool):
-                    kw[k] = v == "True"
-                elif kind in ("int", int):
-                    kw[k] = int(v)
-                elif kind in ("float", float):
-                    kw[k] = float(v)
-                else:
-                    kw[k] = v
-            rows.append(ScenarioResult(**kw))
-    except (OSError, IndexError, KeyError, ValueError, TypeError):
-        return None
-    return rows, meta
-
-
 # -- the sweep ------------------------------------------------------------------------------------
+def severity_jobs(config: SeverityConfig, scenarios: Sequence[Scenario]) -> list[Any]:
+    """Consecutive lockstep batches of ``config.batch_size`` scenarios (the same for both
+    observers): :class:`~percorr.experiments.backends.BatchJob` s."""
+    from percorr.experiments.backends import split_batches
+
+    return split_batches(scenarios, config.batch_size)
+
+
+def _contract_file(contract: str) -> str:
+    """The file of a contract given by path or shipped name. The sweep reads its bytes once, at
+    the start, so every batch uses the same contract even if the file is replaced meanwhile, and
+    a changed contract does not resume from batches run with another."""
+    if Path(contract).is_file():
+        return contract
+    from percorr.contracts import shipped_contract_path
+
+    path = shipped_contract_path(contract)
+    if not path.is_file():
+        raise ConfigError(f"the shipped contract {contract!r} is missing ({path})")
+    return str(path)
+
+
 def run_severity_map(
-    out: Path, config: SeverityConfig = SeverityConfig(), progress: bool = True
+    out: Path,
+    config: SeverityConfig = SeverityConfig(),
+    progress: bool = True,
+    backend: str = "local",
 ) -> tuple[Path, Path, dict[str, Any]]:
-    """Run (or resume) the map; write ``severity.csv``, ``severity_map.png`` and
-    ``timing.json`` under ``out``. Returns the two paths and the timing record."""
+    """Run (or resume) the map on an execution backend (``local`` or ``ray``, see
+    :mod:`percorr.experiments.backends`); write ``severity.csv``, ``severity_map.png`` and
+    ``timing.json`` under ``out``. Returns the two paths and the timing record.
+
+    Finished batches are kept in ``out/batches/<observer>/`` and skipped when the same map is
+    run again.
+    """
+    from percorr.experiments.backends import (
+        BatchResult,
+        ObserverSpec,
+        make_backend,
+        run_sweep,
+        sweep_rows,
+    )
     from percorr.experiments.progress import Progress
 
     t_start = time.perf_counter()
     load_start = os.getloadavg()
     scenarios = severity_scenarios(config, out / "weathers")
     jobs = severity_jobs(config, scenarios)
-    max_steps = math.ceil(config.timeout / 0.05) + 1
-    results: dict[tuple[str, int], list[ScenarioResult]] = {}
-    timing: list[dict[str, Any]] = []
-    with Progress(len(jobs) * max_steps, "severity map", enabled=progress) as bar:
-        for n, job in enumerate(jobs):
-            key = job.key()
-            path = out / "batches" / job.observer / f"{job.index:03d}-{key}.csv"
-            loaded = _read_rows(path) if path.is_file() else None
-            if loaded is not None and len(loaded[0]) == len(job.scenarios):
-                results[job.observer, job.index] = loaded[0]
-                timing.append({**loaded[1], "resumed": True})
-                bar.update((n + 1) * max_steps, f"{job.observer} batch {job.index} (resumed)")
-                continue
-            label = f"{job.observer} batch {job.index + 1}"
-
-            def step(i: int, running: int, n: int = n, label: str = label) -> None:
-                bar.update(n * max_steps + i, f"{label}: {running} running")
-
-            rows, scene_steps, seconds = run_job(job, on_step=step)
-            meta = {
-                "observer": job.observer,
-                "index": job.index,
-                "key": key,
-                "scenarios": len(rows),
-                "scene_steps": scene_steps,
-                "seconds": round(seconds, 3),
-            }
-            _write_atomic(path, _rows_csv(rows, meta))
-            results[job.observer, job.index] = rows
-            timing.append({**meta, "resumed": False})
-            bar.update((n + 1) * max_steps, label)
-    by_obs = {
-        obs: [r for (o, _), rows in sorted(results.items()) if o == obs for r in rows]
+    contract = _contract_file(config.contract)
+    specs = {
+        obs: ObserverSpec.create(obs, contract if obs == "corrected" else None)
         for obs in SEVERITY_OBSERVERS
     }
+    by_obs: dict[str, list[ScenarioResult]] = {}
+    timing: list[dict[str, Any]] = []
+    runner = make_backend(backend)
+    total = len(jobs) * len(SEVERITY_OBSERVERS)
+    try:
+        with Progress(total, f"severity map on {backend}", enabled=progress) as bar:
+            for obs, spec in specs.items():
+
+                def done(result: BatchResult, resumed: bool, obs: str = obs) -> None:
+                    steps = sum(r.steps for r in result.rows)
+                    timing.append(
+                        {
+                            "observer": obs,
+                            "index": result.index,
+                            "scenarios": len(result.rows),
+                            "scene_steps": steps,
+                            "seconds": round(result.seconds, 3),
+                            "resumed": resumed,
+                        }
+                    )
+                    note = (
+                        "resumed" if resumed else f"{steps} scene-steps in {result.seconds:.0f} s"
+                    )
+                    bar.update(len(timing), f"{obs} batch {result.index + 1}/{len(jobs)}: {note}")
+
+                results = run_sweep(
+                    jobs, spec, config.seed, runner, out / "batches" / obs, on_result=done
+                )
+                by_obs[obs] = sweep_rows(results)
+    finally:
+        runner.close()
     csv_path = _write_severity_csv(out / "severity.csv", scenarios, by_obs, config)
     fig = plot_severity_map(csv_path, out / "severity_map.png")
     ran = [t for t in timing if not t["resumed"]]
-    record = {
+    record: dict[str, Any] = {
         "config": asdict(config),
+        "contract_sha256": hashlib.sha256(Path(contract).read_bytes()).hexdigest(),
+        "backend": backend,
         "scenarios": len(scenarios),
-        "batches": len(jobs),
+        "batches": total,
         "batches_run": len(ran),
         "wall_seconds": round(time.perf_counter() - t_start, 2),
         "scene_steps_run": sum(int(t["scene_steps"]) for t in ran),
@@ -398,6 +313,12 @@ def run_severity_map(
         record[f"{obs}_scene_steps_per_s"] = round(steps / secs, 1) if secs > 0 else None
     _write_atomic(out / "timing.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
     return csv_path, fig, record
+
+
+def _resolve(weather: str) -> Weather:
+    from percorr.sim.weather import resolve_weather
+
+    return resolve_weather(weather)
 
 
 def _write_severity_csv(
