@@ -26,6 +26,7 @@ GROUPS: dict[str, Callable[[bool], dict[str, float]]] = {
     "perception": _lazy("percorr.experiments.bench_perception"),
     "contracts": _lazy("percorr.experiments.bench_contracts"),
     "collect": _lazy("percorr.experiments.bench_collect"),
+    "correction": _lazy("percorr.experiments.bench_correction"),
 }
 
 

@@ -1,0 +1,89 @@
+"""The robust choice of control: no change when nothing is at stake, braking for the set's
+worst gap, and the flagged safe action."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from percorr.contracts import SampleSet, load_invariant_set
+from percorr.control import make_batch_controller
+from percorr.experiments.motion import ChassisTracker
+from percorr.experiments.robust import RobustConfig, RobustController
+from percorr.types import BRAKE, STEER, THROTTLE
+
+R = load_invariant_set()
+NAMES = ("theta", "d_L", "d_F")
+
+
+def _controller(b: int) -> RobustController:
+    tracker = ChassisTracker()
+    tracker.reset(np.full(b, 15.0))
+    base = make_batch_controller(["C1", "C2", "C3"][:b] * (b // 3 or 1))
+    return RobustController(base, R, tracker, RobustConfig(lattice=4))
+
+
+def _set(lo: np.ndarray, hi: np.ndarray) -> SampleSet:
+    s = np.repeat(0.5 * (lo + hi)[:, None, :], 3, axis=1)
+    return SampleSet(s, lo, hi, NAMES, np.ones(3), 0.0, True)
+
+
+def test_a_tight_set_deep_inside_r_leaves_the_command_unchanged():
+    ctrl = _controller(3)
+    y = np.array([[0.01, 0.2, 60.0], [-0.02, -0.3, 70.0], [0.0, 0.0, 80.0]])
+    ctrl.prepare(
+        _set(y - np.array([0.005, 0.05, 1.0]), y + np.array([0.005, 0.05, 1.0])), np.full(3, 15.0)
+    )
+    v_e = np.full(3, 15.0)
+    mem = ctrl.init_memory(3, 20.0)
+    u, new = ctrl.act(y, v_e, mem, 0.05)
+    u_nom, _ = ctrl.base.act(y, v_e, mem, 0.05)
+    np.testing.assert_allclose(u, u_nom)
+    assert not ctrl.safe_action.any()
+    np.testing.assert_allclose(new.prev_delta, -u[:, STEER] * ctrl._max_steer)
+
+
+def test_a_set_reaching_the_gap_boundary_brakes_for_its_worst_gap():
+    ctrl = _controller(3)
+    v_e, v_f = np.full(3, 15.0), np.full(3, 5.0)
+    need = R.vehicle_length + R.required_gap(v_e, v_f)
+    y = np.column_stack([np.zeros(3), np.zeros(3), need + 6.0])
+    lo = y - np.array([0.01, 0.1, 8.0])  # the set reaches 2 m below R_long's edge
+    hi = y + np.array([0.01, 0.1, 2.0])
+    ctrl.prepare(_set(lo, hi), v_f)
+    mem = ctrl.init_memory(3, 20.0)
+    mem_nom = mem
+    u, _ = ctrl.act(y, v_e, mem, 0.05)
+    u_nom, _ = ctrl.base.act(y, v_e, mem_nom, 0.05)
+    assert np.all(u[:, BRAKE] >= u_nom[:, BRAKE]) and np.all(u[:, BRAKE] > 0.0)
+    assert np.all(u[:, THROTTLE] == 0.0)
+    # the controller told about the worst gap brakes harder than on h's own reading
+    assert np.any(u[:, BRAKE] > u_nom[:, BRAKE])
+
+
+def test_a_set_entirely_too_close_gets_full_brake_flagged():
+    ctrl = _controller(3)
+    v_e, v_f = np.full(3, 20.0), np.full(3, 0.0)
+    need = R.vehicle_length + R.required_gap(v_e, v_f)
+    y = np.column_stack([np.zeros(3), np.zeros(3), need - 10.0])
+    ctrl.prepare(_set(y - np.array([0.01, 0.1, 1.0]), y + np.array([0.01, 0.1, 1.0])), v_f)
+    u, _ = ctrl.act(y, v_e, ctrl.init_memory(3, 20.0), 0.05)
+    np.testing.assert_array_equal(u[:, BRAKE], 1.0)
+    assert ctrl.safe_gap.all() and ctrl.safe_action.all()
+
+
+def test_a_set_spanning_both_lane_edges_gets_the_flagged_max_min_steering():
+    tracker = ChassisTracker()
+    tracker.reset(np.full(3, 20.0))
+    ctrl = RobustController(make_batch_controller(["C1", "C2", "C3"]), R, tracker, RobustConfig(2))
+    # headings at which d_L = +-1.55 m is just inside R_lat while pointing outwards
+    th = np.linspace(0.0, 0.4, 4001)
+    ok = R.lateral(np.full(th.size, 1.55), th) <= R.lateral_level - 1e-3
+    t_star = float(th[ok].max())
+    lo = np.array([[-t_star, -1.55, 79.0]] * 3)
+    hi = np.array([[t_star, 1.55, 81.0]] * 3)
+    y = np.array([[0.0, 0.0, 80.0]] * 3)
+    ctrl.prepare(_set(lo, hi), np.full(3, 20.0))
+    u, _ = ctrl.act(y, np.full(3, 20.0), ctrl.init_memory(3, 20.0), 0.05)
+    # both outward corners lie in R, and they need opposite steering: no command keeps both
+    assert ctrl.safe_lateral.all()
+    assert np.all(np.abs(u[:, STEER]) < 0.2)  # the max-min command is a compromise
