@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from percorr.cli import bench as _bench  # noqa: F401  (registers commands)
+from percorr.cli import audit as _audit  # noqa: F401  (registers commands)
+from percorr.cli import bench as _bench  # noqa: F401
 from percorr.cli import collect as _collect  # noqa: F401
 from percorr.cli import contracts as _contracts  # noqa: F401
 from percorr.cli import environment as _environment  # noqa: F401
