@@ -95,6 +95,7 @@ def test_a_corrected_run_records_the_set_and_its_diagnostics() -> None:
     cols = [THETA, D_L, D_F]
     inside = np.all((x[:, cols] >= lo[:, cols]) & (x[:, cols] <= hi[:, cols]), axis=1)
     assert row.set_coverage == pytest.approx(inside.mean())
+    assert row.set_miss_last_1s == pytest.approx(1.0 - inside[-20:].mean())
     # C_J picked the riskiest d_L: the corrected d_L sits at a face of the box, not at h's value
     assert row.correction_d_L > 0.1
 

@@ -62,6 +62,7 @@ RESULT_COLUMNS = (
     "correction_d_F",
     "set_coverage",
     "first_set_miss",
+    "set_miss_last_1s",
 )
 # Columns that only an observer with a predicted set (the corrected one) fills; NaN otherwise.
 SET_COLUMNS = RESULT_COLUMNS[RESULT_COLUMNS.index("fallback_rate") :]
@@ -95,6 +96,7 @@ class ScenarioResult:
     correction_d_F: float = float("nan")  # [m] (both d_F capped at the sensor range)
     set_coverage: float = float("nan")  # share of steps whose true state lay inside the set
     first_set_miss: float = float("nan")  # [s] first step whose true state lay outside the set
+    set_miss_last_1s: float = float("nan")  # share of the last 1 s of steps outside the set
 
 
 def set_diagnostics(log: EpisodeLog, i: int) -> dict[str, float]:
@@ -129,6 +131,7 @@ def set_diagnostics(log: EpisodeLog, i: int) -> dict[str, float]:
         "correction_d_F": float(change[Y_D_F]),
         "set_coverage": float(inside.mean()),
         "first_set_miss": float(miss[0] * log.dt) if miss.size else float("nan"),
+        "set_miss_last_1s": float(1.0 - inside[-max(round(1.0 / log.dt), 1) :].mean()),
     }
 
 

@@ -179,9 +179,11 @@ def summary(
                 "first_set_miss": miss,
                 "miss_before_violation_s": lead,
                 "set_coverage": r.set_coverage,
+                "set_miss_last_1s": r.set_miss_last_1s,
                 "fallback_rate": r.fallback_rate,
             }
         )
+    unrec_rows = [c for c in unsafe_h if not good(c.corrected)]
     missed_first = [
         u for u in unrecovered if not math.isnan(u["first_set_miss"]) and u["violation"] != "none"
     ]
@@ -204,6 +206,12 @@ def summary(
         "mean_fallback_rate_corrected": _mean([c.corrected.fallback_rate for c in rows]),
         "unrecovered": unrecovered,
         "unrecovered_with_set_miss_before_violation": len(missed_first),
+        # Does non-conformance explain the failures? The share of steps whose true state lay
+        # outside the set, over whole runs and over the last second, unrecovered vs recovered.
+        "set_coverage_unrecovered": _mean([c.corrected.set_coverage for c in unrec_rows]),
+        "set_coverage_recovered": _mean([c.corrected.set_coverage for c in recovered]),
+        "set_miss_last_1s_unrecovered": _mean([c.corrected.set_miss_last_1s for c in unrec_rows]),
+        "set_miss_last_1s_recovered": _mean([c.corrected.set_miss_last_1s for c in recovered]),
         "paper": dict(PAPER_SUMMARY),
     }
     if conformance is not None:
