@@ -306,8 +306,9 @@ def run_severity_map(
         "cpus": os.cpu_count(),
         "per_batch": timing,
     }
+    # Rates over every batch's own run time (a resumed batch keeps the time it took when it ran).
     for obs in SEVERITY_OBSERVERS:
-        mine = [t for t in ran if t["observer"] == obs]
+        mine = [t for t in timing if t["observer"] == obs]
         secs = sum(float(t["seconds"]) for t in mine)
         steps = sum(int(t["scene_steps"]) for t in mine)
         record[f"{obs}_scene_steps_per_s"] = round(steps / secs, 1) if secs > 0 else None
