@@ -355,6 +355,15 @@ def write_html_report(
         (out / "perception" / "accuracy_summary.png", "Accuracy of h per weather."),
     ]
     figs = [ReportFigure(p, c) for p, c in [*figures, *extra]]
+    from percorr.experiments.environment import environment_report_items
+    from percorr.experiments.severity import severity_report_items
+
+    for more_tables, more_figures in (
+        environment_report_items(out / "environment"),
+        severity_report_items(out / "severity"),  # present once `percorr severity-map` has run
+    ):
+        tables += more_tables
+        figs += more_figures
     files = sorted(
         str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.suffix != ".npz"
     )

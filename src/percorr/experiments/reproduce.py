@@ -176,6 +176,24 @@ def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]
             "h's reading (green) and the corrector's choice (blue dot)",
         )
     )
+    from percorr.contracts import load_default_contract
+    from percorr.experiments.environment import write_environment_report
+
+    env_rows, env_csv, _ = write_environment_report(
+        out / "environment",
+        data=None,
+        test_weathers=(),
+        traces=[out / "evaluate" / corrected_label(contracts[0]) / "traces.npz"],
+        contracts={"paper_bnn": load_default_contract("paper_bnn")},
+        progress=False,
+    )
+    yield "== environment inferred from h's observations in the corrected runs (fog MAE, out-of-E')"
+    yield ", ".join(
+        f"{r.weather} {r.mae[0]:.1f} / {r.outside_rate:.2f}"
+        for r in env_rows
+        if r.method == "window" and r.weather.startswith("W")
+    )
+    yield f"wrote {env_csv}"
     report = write_html_report(out, contracts, figures, seed=seed)
     for path, _ in figures:
         yield f"wrote {path}"
