@@ -92,8 +92,9 @@ __all__ = [
 ]
 
 CORRECTORS = ("paper", "value", "channelwise", "robust")
-# The corrector that recovered most on the development grid (contract weathers, not W1-W6; see
-# the README), timed by the bench group beside the plain paper corrector: paper behind the monitor.
+# The new configuration that recovered most on the development grid (contract weathers, not
+# W1-W6; tied with the plain paper corrector, see the README), timed by the bench group beside
+# the plain paper corrector: paper behind the monitor.
 BEST_CORRECTOR = "paper"
 BEST_MONITOR = True
 # The development grid: the harshest contract weathers (fog >= 50 or night with rain), where h
