@@ -263,6 +263,17 @@ def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
     return lines[0], lines[1:]
 
 
+def _width(row: Mapping[str, str]) -> str:
+    """Mean set width; for a column whose sets may open to "out of view", the mean over the
+    bounded sets and the share opened."""
+    share = float(row["open_share"] or 0.0)
+    if share <= 0.0:
+        return f"{float(row['mean_width']):.3g}"
+    bounded = row["mean_width_bounded"]
+    text = f"{float(bounded):.3g}" if bounded not in ("", "None") else "–"
+    return f"{text} ({100 * share:.0f}% open)"
+
+
 def _conformance_table(path: Path) -> tuple[list[str], list[list[str]]]:
     """A compact table from a conformance report CSV: one line per data set."""
     rows = _csv_rows(path)
@@ -278,7 +289,7 @@ def _conformance_table(path: Path) -> tuple[list[str], list[list[str]]]:
         line = [name, a["n"], f"{float(a['coverage']):.3f} [{float(a['ci_low']):.3f}, "]
         line[-1] += f"{float(a['ci_high']):.3f}]"
         line += [f"{float(rs[d]['coverage']):.3f}" for d in dims]
-        line += [f"{float(rs[d]['mean_width']):.3g}" for d in dims]
+        line += [_width(rs[d]) for d in dims]
         body.append(line)
     return header, body
 

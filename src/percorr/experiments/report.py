@@ -56,6 +56,8 @@ def _source(path: Path, folder: Path) -> str:
 
 
 def _fmt(v: Any, digits: int = 1) -> str:
+    if v is None:
+        return "–"
     if isinstance(v, float):
         if math.isnan(v):
             return "–"
