@@ -4,11 +4,12 @@
 paper's ``C_J`` on one torch thread (``predict_set`` of the shipped default contract, ``C_J``,
 ``h*``); ``correction_latency_b54_p99_ms_<choice>`` the same for ``value``, ``channelwise`` and
 ``robust`` (for ``robust``: the set, the controller on every candidate and the one-step checks).
-``closed_loop_steps_per_s_b54_corrected``: scene-steps per second of world + renderer + h +
-correction + C1-C3 with the paper's corrector, ``..._corrected_<choice>`` with
-:data:`~percorr.experiments.correctors.BEST_CORRECTOR` (behind the monitor when
-``BEST_MONITOR``); measured in the same run so their ratio
-means something. The observations are h's on the grid scenes' first frames.
+``closed_loop_steps_per_s_b54_corrected_paper``: scene-steps per second of world + renderer + h
++ correction + C1-C3 with the paper's corrector (the ``perception`` group's
+``closed_loop_steps_per_s_b54_corrected`` is the same loop timed beside h alone),
+``..._corrected_<choice>`` with :data:`~percorr.experiments.correctors.BEST_CORRECTOR` (behind
+the monitor when ``BEST_MONITOR``); measured in the same run so their ratio means something.
+The observations are h's on the grid scenes' first frames.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
         n_steps = 10 if quick else 60
         best = BEST_CORRECTOR + ("_monitor" if BEST_MONITOR else "")
         for choice, monitor, key in (
-            ("paper", False, "closed_loop_steps_per_s_b54_corrected"),
+            ("paper", False, "closed_loop_steps_per_s_b54_corrected_paper"),
             (BEST_CORRECTOR, BEST_MONITOR, f"closed_loop_steps_per_s_b54_corrected_{best}"),
         ):
             loop = make_corrected_loop(
