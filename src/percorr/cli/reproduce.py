@@ -15,10 +15,18 @@ def reproduce(
     seed: int = typer.Option(0, help="Seed."),
     learned: bool = typer.Option(True, help="Run the stages with learned perception h."),
     invariant: bool = typer.Option(True, help="Recompute and check the invariant set R."),
+    correctors: bool = typer.Option(
+        False,
+        "--correctors/--no-correctors",
+        help="Also run the value, channelwise and robust correctors and the conformance "
+        "monitor on the 54 scenarios and compare them (adds 10-20 min).",
+    ),
 ) -> None:
-    """Everything on built-in defaults: contact sheet, demo episodes, the 54 scenarios with h*,
-    the invariant set R, the accuracy report of h, and the 54 scenarios with h."""
+    """Everything on built-in defaults: contact sheet, the 54 scenarios with h*, the invariant
+    set R, the accuracy report of h, the 54 scenarios with h, conformance of the shipped
+    contracts in the test weathers, the 54 scenarios with h corrected (Tables I-II,
+    summary.json, Figures 3-4, a film), environment inference and results/report.html."""
     from percorr.experiments.reproduce import reproduce as run
 
-    for line in run(out, seed=seed, learned=learned, invariant=invariant):
+    for line in run(out, seed=seed, learned=learned, invariant=invariant, correctors=correctors):
         typer.echo(line)

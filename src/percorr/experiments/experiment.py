@@ -355,6 +355,19 @@ def write_html_report(
                     "with 95% Clopper-Pearson intervals; mean set width per dimension.",
                 )
             )
+    correctors = out / "tables" / "correctors.md"
+    if correctors.is_file():  # written by `percorr reproduce --correctors`
+        lines = [ln for ln in correctors.read_text(encoding="utf-8").splitlines() if "|" in ln]
+        cells = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines]
+        tables.append(
+            ReportTable(
+                "Every corrector on the 54 scenarios",
+                cells[0],
+                cells[2:],
+                text="The paper's C_J beside the correctors of percorr.experiments.correctors "
+                "(value, channelwise, robust, and behind the conformance monitor).",
+            )
+        )
     for c in contracts[1:]:
         suffix = f"_{Path(c).stem}"
         path = out / "tables" / f"table1{suffix}.csv"

@@ -15,7 +15,13 @@ from percorr.sim.scenario import Scenario
 from percorr.sim.track import resolve_track
 from percorr.sim.world import World
 
-__all__ = ["REPRODUCE_CONTRACTS", "reproduce", "summary_lines", "write_contact_sheet"]
+__all__ = [
+    "EXTRA_CORRECTORS",
+    "REPRODUCE_CONTRACTS",
+    "reproduce",
+    "summary_lines",
+    "write_contact_sheet",
+]
 
 # The contracts whose corrected runs ``reproduce`` reports: the shipped default first (its tables
 # are Tables I-II), then the paper-preset BNN fitted the same way.
@@ -200,6 +206,37 @@ def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]
     yield f"wrote {report}"
 
 
+# The correctors beyond the paper's that ``reproduce --correctors`` runs beside it, each on the
+# 54 scenarios with the main contract: (choice, behind the conformance monitor).
+EXTRA_CORRECTORS = (
+    ("value", False),
+    ("channelwise", False),
+    ("robust", False),
+    ("paper", True),
+    ("robust", True),
+)
+
+
+def _correctors(out: Path, seed: int) -> Iterator[str]:
+    """Every corrector side by side on the 54 scenarios (``tables/correctors.{md,csv}``)."""
+    from percorr.experiments.correctors import (
+        corrector_comparison,
+        corrector_label,
+        run_corrector,
+        write_comparison,
+    )
+
+    labels = ["corrected"]  # the paper's corrector, written by the correction stage
+    for choice, monitor in EXTRA_CORRECTORS:
+        rows, _ = run_corrector(choice, out, seed=seed, monitor=monitor)
+        labels.append(corrector_label(choice, monitor))
+        yield f"== 54 scenarios with {labels[-1]}"
+        yield safety_table(rows)
+    md, _ = write_comparison(corrector_comparison(out, labels), out / "tables" / "correctors")
+    yield "== every corrector side by side (results/tables/correctors.md)"
+    yield md.read_text(encoding="utf-8").rstrip()
+
+
 def summary_lines(s: dict[str, Any]) -> Iterator[str]:
     """The printed summary: ours beside the paper's."""
     p = s["paper"]
@@ -239,8 +276,13 @@ def reproduce(
     learned: bool = True,
     invariant: bool = True,
     contracts: Sequence[str] = REPRODUCE_CONTRACTS,
+    correctors: bool = False,
 ) -> Iterator[str]:
-    """Run the stages and yield report lines as they finish."""
+    """Run the stages and yield report lines as they finish.
+
+    ``correctors`` adds every corrector beyond the paper's (:data:`EXTRA_CORRECTORS`) on the 54
+    scenarios; it is off by default because those runs take several minutes each.
+    """
     out.mkdir(parents=True, exist_ok=True)
     sheet = write_contact_sheet(
         list(GRID_TRACKS), list(GRID_WEATHERS), out / "sheet.png", seed=seed
@@ -262,3 +304,5 @@ def reproduce(
         yield from _evaluate_grid("learned", out, seed, film="T1-W2-C1")
         if contracts:
             yield from _correction(out, seed, contracts)
+            if correctors:
+                yield from _correctors(out, seed)
