@@ -27,6 +27,7 @@ from percorr.cli._app import run_app
         (["evaluate", "--observer", "corrected", "--contract", "missing.pt"], "not found"),
         (["episode", "--controller", "C7"], "unknown controller"),
         (["bench", "--only", "nothing"], "unknown benchmark group"),
+        (["reproduce", "--jobs", "0"], "--jobs"),
     ],
 )
 def test_user_errors_are_one_line_and_exit_2(

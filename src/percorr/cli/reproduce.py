@@ -21,6 +21,13 @@ def reproduce(
         help="Also run the value, channelwise and robust correctors and the conformance "
         "monitor on the 54 scenarios and compare them (adds 10-20 min).",
     ),
+    jobs: int = typer.Option(
+        2,
+        min=1,
+        max=2,
+        help="Processes: 2 runs the other stages in a second process beside the 54 scenarios "
+        "with h and with h corrected; 1 runs every stage in turn. The results are the same.",
+    ),
 ) -> None:
     """Everything on built-in defaults: contact sheet, the 54 scenarios with h*, the invariant
     set R, the accuracy report of h, the 54 scenarios with h, conformance of the shipped
@@ -28,5 +35,7 @@ def reproduce(
     summary.json, Figures 3-4, a film), environment inference and results/report.html."""
     from percorr.experiments.reproduce import reproduce as run
 
-    for line in run(out, seed=seed, learned=learned, invariant=invariant, correctors=correctors):
+    for line in run(
+        out, seed=seed, learned=learned, invariant=invariant, correctors=correctors, jobs=jobs
+    ):
         typer.echo(line)

@@ -56,7 +56,10 @@ CONFORMANCE_SEED = 1  # collection seed of the test-weather pairs (D itself uses
 
 
 def collect_test_weathers(
-    out: Path, n_pairs: int = CONFORMANCE_PAIRS, seed: int = CONFORMANCE_SEED
+    out: Path,
+    n_pairs: int = CONFORMANCE_PAIRS,
+    seed: int = CONFORMANCE_SEED,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Pairs collected as D is, but in the test weathers W1-W6 (data not in D), by weather.
 
@@ -68,7 +71,7 @@ def collect_test_weathers(
     from percorr.experiments.collect import collect_run, write_collection
     from percorr.experiments.grid import GRID_WEATHERS
 
-    run = collect_run(n_pairs, weathers=GRID_WEATHERS, seed=seed)
+    run = collect_run(n_pairs, weathers=GRID_WEATHERS, seed=seed, progress=progress)
     (out / "conformance").mkdir(parents=True, exist_ok=True)
     write_collection(run, out / "conformance" / "test_weathers.parquet")
     ds = run.dataset

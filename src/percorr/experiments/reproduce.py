@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import multiprocessing
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 import numpy as np
 
+from percorr.errors import ConfigError
 from percorr.experiments.evaluate import safety_table
 from percorr.experiments.figures import contact_sheet, draw_boxes
 from percorr.experiments.grid import GRID_TRACKS, GRID_WEATHERS
@@ -94,11 +98,18 @@ def _evaluate_grid(
     contract: str | None = None,
     film: str | None = None,
     environment: bool = False,
+    progress: bool = True,
 ) -> Iterator[str]:
     from percorr.experiments.experiment import run_observer
 
     rows, path = run_observer(
-        observer, out, seed=seed, contract=contract, film=film, environment=environment
+        observer,
+        out,
+        seed=seed,
+        contract=contract,
+        film=film,
+        environment=environment,
+        progress=progress,
     )
     label = f"{observer} observer" + (f" (contract {contract})" if contract else "")
     yield f"== 54 scenarios with the {label}"
@@ -137,11 +148,62 @@ def _invariant_set(out: Path, seed: int) -> Iterator[str]:
     yield f"wrote {out / 'invariant' / 'invariant_set.png'}"
 
 
-def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]:
-    """The corrected runs, conformance, the tables, the figures and the report."""
+def _perfect_run(out: Path, seed: int, progress: bool) -> Iterator[str]:
+    """The 54 scenarios with h*, T1-W3-C1 filmed."""
+    yield from _evaluate_grid("perfect", out, seed, film="T1-W3-C1", progress=progress)
+
+
+def _learned_run(out: Path, seed: int, progress: bool) -> Iterator[str]:
+    """The 54 scenarios with h, T1-W2-C1 filmed."""
+    yield from _evaluate_grid("learned", out, seed, film="T1-W2-C1", progress=progress)
+
+
+def _corrected_run(out: Path, seed: int, contract: str, main: bool) -> Iterator[str]:
+    """The 54 scenarios corrected with ``contract``; the main contract's run is filmed,
+    records the environment inference and shows a progress bar."""
+    from percorr.experiments.experiment import FIG3_SCENARIO
+
+    yield from _evaluate_grid(
+        "corrected",
+        out,
+        seed,
+        contract=contract,
+        film=FIG3_SCENARIO if main else None,
+        environment=main,
+        progress=main,
+    )
+
+
+def _environment_stage(out: Path, contract: str) -> Iterator[str]:
+    """The weather inferred from h's observations in the main contract's corrected runs."""
+    from percorr.contracts import load_default_contract
+    from percorr.experiments.environment import write_environment_report
+    from percorr.experiments.experiment import corrected_label
+
+    env_rows, env_csv, _ = write_environment_report(
+        out / "environment",
+        data=None,
+        test_weathers=(),
+        traces=[out / "evaluate" / corrected_label(contract) / "traces.npz"],
+        contracts={"paper_bnn": load_default_contract("paper_bnn")},
+        progress=False,
+    )
+    yield "== environment inferred from h's observations in the corrected runs (fog MAE, out-of-E')"
+    yield ", ".join(
+        f"{r.weather} {r.mae[0]:.1f} / {r.outside_rate:.2f}"
+        for r in env_rows
+        if r.method == "window" and r.weather.startswith("W")
+    )
+    yield f"wrote {env_csv}"
+
+
+def _correction_report(
+    out: Path, seed: int, contracts: Sequence[str], test_sets: dict[str, Any]
+) -> Iterator[str]:
+    """Conformance on the test-weather pairs, the tables, the figures and the report (after
+    the corrected runs and every other stage: the report shows their figures)."""
     from percorr.experiments.experiment import (
         FIG3_SCENARIO,
-        collect_test_weathers,
         conformance_stage,
         corrected_label,
         write_figures,
@@ -150,7 +212,6 @@ def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]
     )
 
     yield "== conformance: pairs collected as D is, in the test weathers W1-W6 (not in D)"
-    test_sets = collect_test_weathers(out)
     conf = conformance_stage(out, contracts, test_sets)
     for c, entry in conf.items():
         tw = entry["test_weathers"]
@@ -158,16 +219,6 @@ def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]
         yield (
             f"contract {c}: coverage on W1-W6 {tw['coverage']:.3f} "
             f"[{tw['ci_low']:.3f}, {tw['ci_high']:.3f}] (n = {tw['n']}); {per}"
-        )
-    for c in contracts:
-        main_run = c == contracts[0]
-        yield from _evaluate_grid(
-            "corrected",
-            out,
-            seed,
-            contract=c,
-            film=FIG3_SCENARIO if main_run else None,
-            environment=main_run,
         )
     main = write_tables(out, contracts, conf)
     yield "== the paper's experiment (Tables I-II in results/tables/, summary.json)"
@@ -182,24 +233,6 @@ def _correction(out: Path, seed: int, contracts: Sequence[str]) -> Iterator[str]
             "h's reading (green) and the corrector's choice (blue dot)",
         )
     )
-    from percorr.contracts import load_default_contract
-    from percorr.experiments.environment import write_environment_report
-
-    env_rows, env_csv, _ = write_environment_report(
-        out / "environment",
-        data=None,
-        test_weathers=(),
-        traces=[out / "evaluate" / corrected_label(contracts[0]) / "traces.npz"],
-        contracts={"paper_bnn": load_default_contract("paper_bnn")},
-        progress=False,
-    )
-    yield "== environment inferred from h's observations in the corrected runs (fog MAE, out-of-E')"
-    yield ", ".join(
-        f"{r.weather} {r.mae[0]:.1f} / {r.outside_rate:.2f}"
-        for r in env_rows
-        if r.method == "window" and r.weather.startswith("W")
-    )
-    yield f"wrote {env_csv}"
     report = write_html_report(out, contracts, figures, seed=seed)
     for path, _ in figures:
         yield f"wrote {path}"
@@ -270,6 +303,69 @@ def summary_lines(s: dict[str, Any]) -> Iterator[str]:
         )
 
 
+def _lines(stage: Callable[..., Iterator[str]], *args: Any) -> list[str]:
+    """Run a stage to the end and keep its report lines (what a side process sends back)."""
+    return list(stage(*args))
+
+
+def _test_weather_sets(out: Path) -> dict[str, Any]:
+    from percorr.experiments.experiment import collect_test_weathers
+
+    return collect_test_weathers(out, progress=False)
+
+
+class _SideStages:
+    """Stages that need nothing from the main sequence, run beside it in one worker process.
+
+    With ``jobs == 1`` each stage runs at once, in this process, when it is submitted. A side
+    stage draws its own random numbers from its own seed, so where it runs changes no result.
+    The worker is started with ``spawn`` (torch and forked processes do not mix well).
+    """
+
+    def __init__(self, jobs: int) -> None:
+        if jobs < 1:
+            raise ConfigError(f"jobs must be >= 1, got {jobs}")
+        self._pool = (
+            ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+            if jobs > 1
+            else None
+        )
+        self._pending: list[Future[list[str]]] = []
+
+    @property
+    def inline(self) -> bool:
+        """True when the stages run in this process (``jobs == 1``)."""
+        return self._pool is None
+
+    def __enter__(self) -> _SideStages:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        if self._pool is not None:
+            return self._pool.submit(fn, *args)
+        done: Future[Any] = Future()
+        done.set_result(fn(*args))
+        return done
+
+    def lines(self, stage: Callable[..., Iterator[str]], *args: Any) -> None:
+        """Submit a stage whose report lines :meth:`ready` yields once it has finished."""
+        self._pending.append(self.submit(_lines, stage, *args))
+
+    def ready(self, wait: bool = False) -> Iterator[str]:
+        """The lines of the finished stages, in submission order (all of them with ``wait``)."""
+        while self._pending and (wait or self._pending[0].done()):
+            yield from self._pending.pop(0).result()
+
+
 def reproduce(
     out: Path,
     seed: int = 0,
@@ -277,32 +373,58 @@ def reproduce(
     invariant: bool = True,
     contracts: Sequence[str] = REPRODUCE_CONTRACTS,
     correctors: bool = False,
+    jobs: int = 2,
 ) -> Iterator[str]:
     """Run the stages and yield report lines as they finish.
+
+    With ``jobs = 2`` (the default) this process runs the contact sheets, the 54 scenarios
+    corrected with the main contract and the accuracy report of h, while a second one runs the
+    rest in turn (the 54 scenarios with h and with h*, the invariant set, the collection of the
+    test-weather pairs, the corrected runs with the other contracts, the environment
+    inference); the tables, figures and report come when both are done. ``jobs = 1`` runs
+    everything here. The files written are the same either way, bit for bit.
 
     ``correctors`` adds every corrector beyond the paper's (:data:`EXTRA_CORRECTORS`) on the 54
     scenarios; it is off by default because those runs take several minutes each.
     """
     out.mkdir(parents=True, exist_ok=True)
-    sheet = write_contact_sheet(
-        list(GRID_TRACKS), list(GRID_WEATHERS), out / "sheet.png", seed=seed
-    )
-    yield f"wrote {sheet}"
-    yield from _evaluate_grid("perfect", out, seed, film="T1-W3-C1")
-    if invariant:
-        yield from _invariant_set(out, seed)
-    if learned:
-        yield from _perception_report(out, seed)
-        sheet_h = write_contact_sheet(
-            list(GRID_TRACKS),
-            list(GRID_WEATHERS),
-            out / "sheet_learned.png",
-            seed=seed,
-            learned=True,
+    run_contracts = learned and bool(contracts)
+    with _SideStages(jobs) as side:
+        # The side process: everything but the main corrected run and the accuracy report
+        # (which come to about as much time as these), in turn, without progress bars.
+        show = side.inline
+        if learned:
+            side.lines(_learned_run, out, seed, show)
+        side.lines(_perfect_run, out, seed, show)
+        if invariant:
+            side.lines(_invariant_set, out, seed)
+        if run_contracts:
+            test_sets = side.submit(_test_weather_sets, out)
+            for c in contracts[1:]:
+                side.lines(_corrected_run, out, seed, c, False)
+        sheet = write_contact_sheet(
+            list(GRID_TRACKS), list(GRID_WEATHERS), out / "sheet.png", seed=seed
         )
-        yield f"wrote {sheet_h}"
-        yield from _evaluate_grid("learned", out, seed, film="T1-W2-C1")
-        if contracts:
-            yield from _correction(out, seed, contracts)
+        yield f"wrote {sheet}"
+        if learned:
+            sheet_h = write_contact_sheet(
+                list(GRID_TRACKS),
+                list(GRID_WEATHERS),
+                out / "sheet_learned.png",
+                seed=seed,
+                learned=True,
+            )
+            yield f"wrote {sheet_h}"
+        yield from side.ready()
+        if run_contracts:
+            yield from _corrected_run(out, seed, contracts[0], True)
+            side.lines(_environment_stage, out, contracts[0])
+        yield from side.ready()
+        if learned:
+            yield from _perception_report(out, seed)
+        if run_contracts:
+            yield from side.ready(wait=True)
+            yield from _correction_report(out, seed, contracts, test_sets.result())
             if correctors:
                 yield from _correctors(out, seed)
+        yield from side.ready(wait=True)
