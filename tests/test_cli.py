@@ -26,6 +26,8 @@ from percorr.cli._app import run_app
         (["evaluate", "--observer", "corrected", "--contract", "nosuch"], "unknown shipped"),
         (["evaluate", "--observer", "corrected", "--contract", "missing.pt"], "not found"),
         (["episode", "--controller", "C7"], "unknown controller"),
+        (["episode", "--contract", "default"], "applies only to the corrected"),
+        (["episode", "--observer", "corrected", "--contract", "nosuch"], "unknown shipped"),
         (["bench", "--only", "nothing"], "unknown benchmark group"),
         (["reproduce", "--jobs", "0"], "--jobs"),
     ],
@@ -88,6 +90,15 @@ def test_episode_writes_gif_and_topdown(tmp_path: Path) -> None:
     gif = Image.open(tmp_path / "T2-W4-C1-perfect.gif")
     assert gif.n_frames > 50
     assert (tmp_path / "T2-W4-C1-perfect-topdown.png").stat().st_size > 10_000
+
+
+def test_episode_corrected_with_a_named_contract(tmp_path: Path) -> None:
+    # h leaves the lane within seconds in W1 (also when corrected), so this run is short.
+    argv = ["episode", "--weather", "W1", "--observer", "corrected", "--contract", "default"]
+    assert run_app([*argv, "--out", str(tmp_path), "--every", "5"]) == 0
+    gif = Image.open(tmp_path / "T1-W1-C1-corrected.gif")
+    assert gif.n_frames >= 5
+    assert (tmp_path / "T1-W1-C1-corrected-topdown.png").exists()
 
 
 def test_render_learned_overlays_perception(tmp_path: Path) -> None:

@@ -257,19 +257,33 @@ def test_falsify_writes_its_outputs_and_the_failures_replay_bit_for_bit(tmp_path
     assert (out / "failures_vs_simulations.png").stat().st_size > 10_000
     assert "| random | 3 |" in (out / "comparison.md").read_text("utf-8")
     rep = run.replay
-    assert rep["found"] == int(np.sum(rho <= 0)) >= 1 and 1 <= rep["confirmed"] <= rep["found"]
-    # the printed command replays the failures: the same results.csv, byte for byte
-    cmd = rep["command"].split()[2:]
-    assert cmd[:2] == ["--observer", "learned"]
-    assert run_app(["evaluate", *cmd, "--out", str(tmp_path / "again")]) == 0
-    replayed = (tmp_path / "again" / "results.csv").read_bytes()
-    assert replayed == (out / "replay" / "results.csv").read_bytes()
-    assert b"collision" in replayed or b"lane_departure" in replayed
+    # How many of the failures still fail as a batch of their own depends on render noise
+    # (shared by batch-mates) and so on the machine's floating point; the file holds exactly
+    # those that do, and there is no file when none does.
+    assert rep["found"] == int(np.sum(rho <= 0)) >= 1 and 0 <= rep["confirmed"] <= rep["found"]
+    assert (out / "failures.toml").exists() == (rep["confirmed"] > 0)
+    assert rep["command"].split()[2:4] == ["--observer", "learned"]
     # the same command again resumes: nothing is simulated, the outputs are the same
     csv_before = (out / "evaluations.csv").read_bytes()
     second = CountingBackend()
     _run(_space(), out, second)
     assert second.ran == [] and (out / "evaluations.csv").read_bytes() == csv_before
+
+
+def test_replayed_failures_rerun_byte_for_byte_with_the_printed_command(tmp_path: Path) -> None:
+    from percorr.experiments.falsify import replay_failures
+    from percorr.experiments.grid import grid_scenario
+
+    # h leaves the lane within seconds in W1 and W2, in any batch: both replay as failures.
+    failures = [grid_scenario("T1", "W1", "C1"), grid_scenario("T3", "W2", "C2")]
+    rep = replay_failures(failures, ObserverSpec.create("learned"), 0, tmp_path)
+    assert rep["found"] == rep["confirmed"] == 2 and rep["rounds"] == 1
+    cmd = rep["command"].split()[2:]
+    assert cmd[:2] == ["--observer", "learned"]
+    assert run_app(["evaluate", *cmd, "--out", str(tmp_path / "again")]) == 0
+    replayed = (tmp_path / "again" / "results.csv").read_bytes()
+    assert replayed == (tmp_path / "replay" / "results.csv").read_bytes()
+    assert replayed.count(b"lane_departure") + replayed.count(b"collision") == 2
 
 
 def test_falsify_with_a_pluggable_corrector(tmp_path: Path) -> None:

@@ -42,7 +42,14 @@ def episode(
     track: str = typer.Option("T1", help="Track name or TOML path."),
     weather: str = typer.Option("W6", help="Weather name or TOML path."),
     controller: str = typer.Option("C1", help="Controller: C1, C2 or C3."),
-    observer: str = typer.Option("perfect", help="Observer: perfect (h*) or learned (h)."),
+    observer: str = typer.Option(
+        "perfect", help="Observer: perfect (h*), learned (h) or corrected (h corrected by C_J)."
+    ),
+    contract: str = typer.Option(
+        "",
+        help="Corrected observer: a contract file (.pt) or a shipped name (default, "
+        "paper_bnn). Default: the shipped default contract.",
+    ),
     out: Path = typer.Option(Path("results/episode"), help="Output folder."),
     seed: int = typer.Option(0, help="Seed."),
     fps: float = typer.Option(20.0, min=1.0, max=60.0, help="GIF frame rate."),
@@ -59,6 +66,7 @@ def episode(
         observer=observer,
         out=out,
         seed=seed,
+        contract=contract or None,
         fps=fps,
         every=every,
         scale=scale,
