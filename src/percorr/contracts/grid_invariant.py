@@ -206,7 +206,8 @@ class GridInvariantSet:
         """
         x = np.asarray(x, dtype=np.float64).reshape(-1, STATE_DIM)
         lat = self.lateral_level - self.lateral(x[:, D_L], x[:, THETA])
-        gap = x[:, D_F] - self.vehicle_length - self.required_gap(x[:, V_E], x[:, V_F])
+        with np.errstate(invalid="ignore"):  # inf - inf gives NaN, read as -inf below
+            gap = x[:, D_F] - self.vehicle_length - self.required_gap(x[:, V_E], x[:, V_F])
         lat = np.where(np.isnan(lat), -np.inf, lat)
         gap = np.where(np.isnan(gap), -np.inf, gap)
         return np.asarray(lat), np.asarray(gap)

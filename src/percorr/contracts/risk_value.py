@@ -101,7 +101,8 @@ class ValueRisk:
         )
         d_f = flat[:, D_F]
         out = np.full(d_f.shape, np.inf)
-        np.divide(need, d_f, out=out, where=d_f > 0.0)
+        with np.errstate(invalid="ignore"):  # inf / inf -> NaN, read as inf below
+            np.divide(need, d_f, out=out, where=d_f > 0.0)
         return np.asarray(np.where(np.isnan(out), np.inf, out)).reshape(lead)
 
     def __call__(self, x: FloatArray) -> FloatArray:
