@@ -604,7 +604,7 @@ def write_comparison(table: Sequence[Mapping[str, Any]], stem: Path) -> tuple[Pa
 
     def fmt(v: Any) -> str:
         if isinstance(v, float):
-            return "nan" if math.isnan(v) else f"{v:.3g}" if abs(v) < 1 else f"{v:.2f}"
+            return "–" if math.isnan(v) else f"{v:.3g}" if abs(v) < 1 else f"{v:.2f}"
         return str(v)
 
     body = [[fmt(r[c]) for c in COMPARISON_COLUMNS] for r in table]
