@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import typer
 
@@ -67,6 +68,15 @@ def run_app(argv: list[str] | None = None) -> int:
         typer.echo("interrupted", err=True)
         return 130
     return rv if isinstance(rv, int) else 0
+
+
+def contract_option() -> Any:
+    """The ``--contract`` option of the commands that can run the corrected observer."""
+    return typer.Option(
+        "",
+        help="Corrected observer: a contract file (.pt) or a shipped name "
+        "(default, paper_bnn). Default: the shipped default contract.",
+    )
 
 
 def parse_names(text: str) -> list[str]:

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import app, contract_option, fail, parse_names
 
 if TYPE_CHECKING:
     from percorr.experiments.backends import BatchResult
@@ -21,11 +21,7 @@ def evaluate(
     observer: str = typer.Option(
         "perfect", help="perfect (h*), learned (h) or corrected (h + M^-1, C_J, h*)."
     ),
-    contract: str = typer.Option(
-        "",
-        help="Corrected observer: a contract file (.pt) or a shipped name "
-        "(default, paper_bnn). Default: the shipped default contract.",
-    ),
+    contract: str = contract_option(),
     out: Path = typer.Option(Path("results/evaluate"), help="Output folder for results.csv."),
     scenarios: str = typer.Option(
         "", help="Comma-separated grid names like T1-W3-C2 (default: all 54)."

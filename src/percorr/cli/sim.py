@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import app, contract_option, fail, parse_names
 
 
 @app.command()
@@ -45,11 +45,7 @@ def episode(
     observer: str = typer.Option(
         "perfect", help="Observer: perfect (h*), learned (h) or corrected (h corrected by C_J)."
     ),
-    contract: str = typer.Option(
-        "",
-        help="Corrected observer: a contract file (.pt) or a shipped name (default, "
-        "paper_bnn). Default: the shipped default contract.",
-    ),
+    contract: str = contract_option(),
     out: Path = typer.Option(Path("results/episode"), help="Output folder."),
     seed: int = typer.Option(0, help="Seed."),
     fps: float = typer.Option(20.0, min=1.0, max=60.0, help="GIF frame rate."),
