@@ -27,6 +27,7 @@ from percorr.experiments.collect import (
     track_ids,
     write_collection,
 )
+from percorr.experiments.lane_filter import FILTERED_Y_COLUMNS
 from percorr.perception.learned import LearnedObserver
 from percorr.perception.perfect import perfect_observer
 from percorr.rng import make_rng
@@ -240,6 +241,9 @@ def test_cli_writes_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert len(ds) == 20 and ds.info["seed"] == 2 and ds.info["weathers"] == ["CW05"]
     assert "20 pairs" in text and "CW05" in text and f"wrote {out}" in text
     assert not list(tmp_path.glob(".*.tmp"))
+    filtered = tmp_path / "Df.parquet"
+    code = run_app(["collect", "--out", str(filtered), *args, "--no-progress", "--lane-filter"])
+    assert code == 0 and load_dataset(filtered).y_names == FILTERED_Y_COLUMNS
 
 
 def test_bench_group_reports_pairs_per_second() -> None:
@@ -254,3 +258,22 @@ def test_bench_group_reports_pairs_per_second() -> None:
         "collect_scene_steps_per_s",
     }
     assert all(v > 0 for v in res.values())
+
+
+def test_lane_filter_collection_writes_the_filtered_columns_and_the_same_truth(
+    small: Collection, tmp_path: Path
+) -> None:
+    run = collect_run(60, SMALL_W, ("T3",), seed=3, progress=False, config=SMALL, lane_filter=True)
+    ds = run.dataset
+    assert ds.y_names == FILTERED_Y_COLUMNS and ds.Y.shape == (60, len(FILTERED_Y_COLUMNS))
+    assert ds.info["perception"] == "h + lane filter" and small.dataset.info["perception"] == "h"
+    np.testing.assert_array_equal(ds.X, small.dataset.X)  # the truth does not depend on h
+    np.testing.assert_array_equal(ds.Y[:, 2], small.dataset.Y[:, 2])  # d_F passes through
+    assert np.all(ds.Y[:, 3:] > 0.0)
+    # filtering helps most where h errs most (dense fog at night)
+    fog = run.weather_index == list(SMALL_W).index("CW20")
+    raw = np.abs(small.dataset.Y[fog, 1] - ds.X[fog, STATE_NAMES.index("d_L")]).mean()
+    filt = np.abs(ds.Y[fog, 1] - ds.X[fog, STATE_NAMES.index("d_L")]).mean()
+    assert filt < raw
+    path = write_collection(run, tmp_path / "Df.parquet")
+    assert load_dataset(path).y_names == FILTERED_Y_COLUMNS

@@ -17,6 +17,7 @@ from percorr.control import make_batch_controller
 from percorr.experiments.corrected import CorrectedObserver
 from percorr.experiments.evaluate import SET_COLUMNS, results_from_log
 from percorr.experiments.grid import select_scenarios
+from percorr.experiments.lane_filter import FILTERED_Y_COLUMNS, FilteredObserver, perception_for
 from percorr.experiments.runner import run_closed_loop
 from percorr.perception import LearnedObserver, load_perception
 from percorr.rng import make_rng
@@ -124,3 +125,42 @@ def test_the_same_seed_gives_the_same_corrected_run_bit_for_bit() -> None:
     assert a.keys() == b.keys()
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
+
+
+class _FilteredContractSpy:
+    """A contract of the filtered pipeline (its y columns say so) that records what it reads."""
+
+    y_names = FILTERED_Y_COLUMNS
+
+    def __init__(self, inner: BoundedErrorContract) -> None:
+        self.inner = inner
+        self.x_names = inner.x_names
+        self.seen: list[np.ndarray] = []
+
+    def predict_set(self, Y: np.ndarray, *, calibrated: bool = True) -> Any:
+        self.seen.append(np.array(Y))
+        return self.inner.predict_set(Y, calibrated=calibrated)
+
+
+def test_a_filtered_contract_gets_the_lane_filter_and_its_features_never_the_truth() -> None:
+    inner = _observer().corrector.contract
+    spy = _FilteredContractSpy(inner)  # type: ignore[arg-type]
+    perception = perception_for(LearnedObserver(load_perception()), spy.y_names)
+    assert isinstance(perception, FilteredObserver)
+    obs = CorrectedObserver(perception, RuntimeCorrector(spy, load_invariant_set()))  # type: ignore[arg-type]
+    world = World(select_scenarios(["T1-W2-C1", "T3-W6-C2"]))
+    world.reset(0)
+    obs.reset(world.batch)
+    ctrl = make_batch_controller(["C1", "C2"])
+    mem = ctrl.init_memory(world.batch, world.set_speed)
+    for _ in range(4):
+        y_hat, _ = obs.observe(BlindWorld(world), False)  # type: ignore[arg-type]
+        rec = obs.step_record()
+        u, mem = ctrl.act(y_hat, world.ego_speed, mem, world.dt)
+        obs.after_control(u, mem, world.dt)
+        world.step(u)
+    assert len(spy.seen) == 4 and spy.seen[-1].shape == (2, len(FILTERED_Y_COLUMNS))
+    np.testing.assert_array_equal(spy.seen[-1][:, :3], rec["y_h"])  # the filtered y
+    assert np.all(spy.seen[-1][:, 3:] > 0.0)  # the filter's std and noise
+    # the filter was advanced with the applied controls: its chassis replay has moved on
+    assert perception.lane_filter._pending is not None

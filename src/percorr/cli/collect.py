@@ -21,6 +21,11 @@ def collect(
     tracks: str = typer.Option("T1,T2,T3", help="Comma-separated tracks (names or TOML files)."),
     duration: float = typer.Option(12.5, help="Length of every episode [s] (default as for D)."),
     progress: bool = typer.Option(True, help="Show a progress bar on stderr."),
+    lane_filter: bool = typer.Option(
+        False,
+        "--lane-filter",
+        help="Pass h's outputs through the lane filter; D's columns become yf_theta, yf_d_L.",
+    ),
 ) -> None:
     """Drive with h* and a safe controller while h runs on every frame; write D as Parquet."""
     from percorr.experiments.collect import (
@@ -41,7 +46,15 @@ def collect(
         fail("--tracks must name at least one track")
     config = CollectConfig(duration=duration)
     t0 = time.perf_counter()
-    run = collect_run(pairs, chosen_w, chosen_t, seed=seed, progress=progress, config=config)
+    run = collect_run(
+        pairs,
+        chosen_w,
+        chosen_t,
+        seed=seed,
+        progress=progress,
+        config=config,
+        lane_filter=lane_filter,
+    )
     elapsed = time.perf_counter() - t0
     write_collection(run, path)
     info = run.dataset.info

@@ -19,7 +19,9 @@ if TYPE_CHECKING:
 @app.command()
 def evaluate(
     observer: str = typer.Option(
-        "perfect", help="perfect (h*), learned (h) or corrected (h + M^-1, C_J, h*)."
+        "perfect",
+        help="perfect (h*), learned (h), filtered (h + lane filter) or corrected "
+        "(h + M^-1, C_J, h*).",
     ),
     contract: str = contract_option(),
     out: Path = typer.Option(Path("results/evaluate"), help="Output folder for results.csv."),

@@ -43,7 +43,9 @@ def episode(
     weather: str = typer.Option("W6", help="Weather name or TOML path."),
     controller: str = typer.Option("C1", help="Controller: C1, C2 or C3."),
     observer: str = typer.Option(
-        "perfect", help="Observer: perfect (h*), learned (h) or corrected (h corrected by C_J)."
+        "perfect",
+        help="Observer: perfect (h*), learned (h), filtered (h + lane filter) or corrected "
+        "(h corrected by C_J).",
     ),
     contract: str = contract_option(),
     out: Path = typer.Option(Path("results/episode"), help="Output folder."),

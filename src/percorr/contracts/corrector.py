@@ -224,7 +224,8 @@ class RuntimeCorrector:
         out = correct(cand, self.invariant_set, self.risk, self.fallback, valid)
         y_hat = np.asarray(self.observe(out.x_hat), dtype=np.float64)
         if self.fallback == "observation" and out.fallback.any():
-            y_hat = np.where(out.fallback[:, None], y, y_hat)
+            # the contract may read more columns than the observation (filter features)
+            y_hat = np.where(out.fallback[:, None], y[:, : y_hat.shape[1]], y_hat)
         return Correction(
             out.x_hat, out.risk, out.index, out.n_inside, out.fallback, y_hat, set=pset
         )

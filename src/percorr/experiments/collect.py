@@ -49,6 +49,7 @@ from percorr.contracts.dataset import PairDataset
 from percorr.control import BatchController, make_controller
 from percorr.control.longitudinal import rss_max_speed
 from percorr.errors import ConfigError
+from percorr.experiments.lane_filter import FILTERED_Y_COLUMNS, FilteredObserver
 from percorr.experiments.progress import Progress
 from percorr.perception.perfect import perfect_observer
 from percorr.rng import make_rng
@@ -161,7 +162,7 @@ class Collection:
     def errors(self) -> dict[str, dict[str, float]]:
         """h's errors per weather (see :func:`observation_errors`)."""
         ds = self.dataset
-        return observation_errors(ds.Y, ds.X, self.weather_index, ds.info["weathers"])
+        return observation_errors(ds.Y[:, :3], ds.X, self.weather_index, ds.info["weathers"])
 
 
 def track_ids(tracks: Sequence[str]) -> dict[str, int]:
@@ -337,8 +338,14 @@ def collect_run(
     seed: int = 0,
     progress: bool = True,
     config: CollectConfig = CollectConfig(),
+    lane_filter: bool = False,
 ) -> Collection:
     """Run the collection and return D with per-pair labels (see the module docstring).
+
+    With ``lane_filter`` h's outputs pass through the lane filter
+    (:class:`~percorr.experiments.lane_filter.FilteredObserver`, fed the controls actually
+    applied), and D's observation columns are
+    :data:`~percorr.experiments.lane_filter.FILTERED_Y_COLUMNS`.
 
     Raises:
         ConfigError: ``n_pairs <= 0``, an unknown weather or track, or a run that produced
@@ -354,7 +361,8 @@ def collect_run(
     plans = plan_scenes(weathers, tracks, int(n_pairs), rng, config)
     world = World([p.scenario for p in plans])
     ctrl = _controller(plans)
-    h = LearnedObserver(load_perception(camera=world.camera))
+    learned = LearnedObserver(load_perception(camera=world.camera))
+    h: LearnedObserver | FilteredObserver = FilteredObserver(learned) if lane_filter else learned
     b, dt = world.batch, world.dt
     n_steps = max(round(config.duration / dt), 1)
 
@@ -364,7 +372,7 @@ def collect_run(
     bias = np.clip(config.bias_std * rng.standard_normal(b), -config.bias_max, config.bias_max)
     steer = config.steer_std * rng.standard_normal(b)
     xs = np.zeros((n_steps, b, len(STATE_NAMES)))
-    ys = np.zeros((n_steps, b, 3))
+    ys = np.zeros((n_steps, b, len(FILTERED_Y_COLUMNS) if lane_filter else 3))
     valid = np.zeros((n_steps, b), dtype=bool)
     with Progress(n_steps, f"collect {b} scenes", enabled=progress) as bar:
         for t in range(n_steps):
@@ -373,11 +381,14 @@ def collect_run(
             valid[t] = world.outcome == RUNNING
             x = world.x
             xs[t] = x
-            ys[t], _ = h.observe(world, False)  # h on this step's frame, as in the loop
+            y_t, _ = h.observe(world, False)  # h on this step's frame, as in the loop
+            ys[t] = h.features if isinstance(h, FilteredObserver) else y_t
             seen = perfect_observer(x)
             seen[:, Y_D_L] += bias
             u, memory = ctrl.act(seen, world.ego_speed, memory, dt)
             u[:, STEER] = np.clip(u[:, STEER] + steer, -1.0, 1.0)
+            if isinstance(h, FilteredObserver):
+                h.after_control(u, memory, dt)
             world.step(u)
             bias = _next_bias(bias, world.x, dt, config, rng)
             steer = _ou_step(steer, config.steer_std, math.exp(-dt / config.steer_tau), rng)
@@ -404,6 +415,7 @@ def collect_run(
     ids = track_ids(tracks)
     info: dict[str, Any] = {
         "generator": "percorr collect",
+        "perception": "h + lane filter" if lane_filter else "h",
         "percorr_version": percorr.__version__,
         "seed": int(seed),
         "n_pairs": int(n_pairs),
@@ -420,9 +432,11 @@ def collect_run(
         "config": asdict(config),
         "coverage": coverage(X),
     }
+    y_columns = FILTERED_Y_COLUMNS if lane_filter else Y_COLUMNS
     units = {
-        "y_theta": "rad",
-        "y_d_L": "m",
+        **{c: "m" for c in y_columns[3:]},
+        y_columns[0]: "rad",
+        y_columns[1]: "m",
         "y_d_F": "m",
         "p_E": "m",
         "p_F": "m",
@@ -436,7 +450,7 @@ def collect_run(
         "fog_distance": "m",
         "track_id": "id (see info.track_ids)",
     }
-    ds = PairDataset(Y, X, E, Y_COLUMNS, STATE_NAMES, E_COLUMNS, units, info)
+    ds = PairDataset(Y, X, E, y_columns, STATE_NAMES, E_COLUMNS, units, info)
     return Collection(
         dataset=ds,
         episode=si.astype(np.int64),
@@ -453,9 +467,10 @@ def collect_pairs(
     seed: int = 0,
     progress: bool = True,
     config: CollectConfig = CollectConfig(),
+    lane_filter: bool = False,
 ) -> PairDataset:
     """D alone (see :func:`collect_run`): ``Y (n, 3)``, ``X (n, 7)``, ``E (n, 15)`` and ``info``."""
-    return collect_run(n_pairs, weathers, tracks, seed, progress, config).dataset
+    return collect_run(n_pairs, weathers, tracks, seed, progress, config, lane_filter).dataset
 
 
 def check_writable(path: str | Path) -> Path:

@@ -37,27 +37,38 @@ import numpy as np
 from percorr.contracts import RuntimeCorrector
 from percorr.contracts.environment import EnvironmentMonitor
 from percorr.control import ControllerMemory
+from percorr.experiments.lane_filter import FilteredObserver, PerceptionView
 from percorr.perception import LearnedObserver
 from percorr.sim.camera import Frame
 from percorr.sim.world import World
 from percorr.types import D_F, P_E, P_F, STATE_DIM, STATE_NAMES, V_E, V_F, Y_D_F, FloatArray
 
-__all__ = ["CorrectedObserver"]
+__all__ = ["CorrectedObserver", "Perception", "contract_input"]
+
+Perception = LearnedObserver | FilteredObserver  # h, or h followed by the lane filter
+
+
+def contract_input(perception: Perception, y: FloatArray) -> FloatArray:
+    """What the contract reads this step: ``y`` itself, or with the lane filter its
+    :attr:`~percorr.experiments.lane_filter.FilteredObserver.features`."""
+    return perception.features if isinstance(perception, FilteredObserver) else y
 
 
 @dataclass
-class CorrectedObserver:
+class CorrectedObserver(PerceptionView):
     """``h`` + runtime correction in the closed loop (the runner's ``Observer`` protocol).
 
     Args:
-        perception: the learned observer ``h`` (renders the camera, holds lost lanes).
+        perception: the learned observer ``h`` (renders the camera, holds lost lanes), or ``h``
+            followed by the lane filter (:class:`~percorr.experiments.lane_filter.FilteredObserver`)
+            for a contract fitted on filtered outputs.
         corrector: ``y -> h*(C_J(M^-1(y)))`` over the full state (``STATE_NAMES`` columns).
         name: the observer's name in results.
         environment: optional online environment inference, recorded each step (not used for
             the correction).
     """
 
-    perception: LearnedObserver
+    perception: Perception
     corrector: RuntimeCorrector
     name: str = "corrected"
     environment: EnvironmentMonitor | None = None
@@ -92,7 +103,9 @@ class CorrectedObserver:
         y, frame = self.perception.observe(world, need_frame)
         if self._odometry.shape[0] != y.shape[0]:
             self.reset(y.shape[0])
-        out = self.corrector.correct(y, context=self.context(y, world.ego_speed))
+        out = self.corrector.correct(
+            contract_input(self.perception, y), self.context(y, world.ego_speed)
+        )
         assert out.y_hat is not None and out.set is not None
         lower = np.full((y.shape[0], STATE_DIM), -np.inf)
         upper = np.full((y.shape[0], STATE_DIM), np.inf)
@@ -113,23 +126,11 @@ class CorrectedObserver:
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
         """Keep the controller's lead-speed estimate and advance odometry by one step."""
-        del u
+        if isinstance(self.perception, FilteredObserver):
+            self.perception.after_control(u, memory, dt)
         self._lead_speed = np.asarray(memory.lead_speed, dtype=np.float64).copy()
         v_e = self._record["x_hat"][:, V_E] if self._record else 0.0
         self._odometry = self._odometry + v_e * dt
-
-    @property
-    def last_boxes(self) -> FloatArray:
-        """h's detected lead boxes at the last step (see :class:`LearnedObserver`)."""
-        return self.perception.last_boxes
-
-    @property
-    def last_conf(self) -> FloatArray:
-        return self.perception.last_conf
-
-    @property
-    def last_lanes(self) -> list[list[FloatArray]]:
-        return self.perception.last_lanes
 
     def step_record(self) -> dict[str, FloatArray]:
         """This step's ``y_h``, ``y_hat``, ``x_hat`` (B, 7), set box (B, 7) and fallback (B,);

@@ -39,13 +39,14 @@ from percorr.contracts.grid_invariant import GridInvariantSet
 from percorr.contracts.risk_value import ValueCorrector
 from percorr.control import BatchController, ControllerMemory, make_batch_controller
 from percorr.errors import ConfigError
-from percorr.experiments.corrected import CorrectedObserver
+from percorr.experiments.corrected import CorrectedObserver, Perception, contract_input
 from percorr.experiments.evaluate import (
     ScenarioResult,
     evaluate,
     read_results,
     write_results_csv,
 )
+from percorr.experiments.lane_filter import FilteredObserver, PerceptionView, perception_for
 from percorr.experiments.monitor import (
     ConsistencyMonitor,
     FallbackPolicy,
@@ -181,11 +182,11 @@ def _monitor_record(
 
 
 @dataclass
-class _RobustObserver:
+class _RobustObserver(PerceptionView):
     """h, then the set ``M^-1(y)`` (through the monitor if any) handed to the robust controller;
     ``y`` passes to the controller unchanged (the controller does the correcting)."""
 
-    perception: LearnedObserver
+    perception: Perception
     contract: Contract
     robust: RobustController
     tracker: ChassisTracker
@@ -218,7 +219,7 @@ class _RobustObserver:
         if self.tracker.batch != b:
             self.tracker.reset(v_e)
         lead = v_e if self._lead_speed is None else self._lead_speed
-        pset = self.contract.predict_set(y)
+        pset = self.contract.predict_set(contract_input(self.perception, y))
         nominal = None
         if self.robust.config.nominal == "paper":
             nominal = self._paper_observation(pset, y, v_e, lead)
@@ -252,6 +253,8 @@ class _RobustObserver:
         return np.asarray(observation_from_state(res.x_hat))
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
+        if isinstance(self.perception, FilteredObserver):
+            self.perception.after_control(u, memory, dt)
         self._lead_speed = np.asarray(memory.lead_speed, dtype=np.float64).copy()
         y_hat = self.robust.y_hat
         x_hat = np.zeros((y_hat.shape[0], STATE_DIM))
@@ -273,18 +276,6 @@ class _RobustObserver:
         else:
             self.tracker.advance(u)
         self._odometry = self._odometry + self._v_e * dt
-
-    @property
-    def last_boxes(self) -> FloatArray:
-        return self.perception.last_boxes
-
-    @property
-    def last_conf(self) -> FloatArray:
-        return self.perception.last_conf
-
-    @property
-    def last_lanes(self) -> list[list[FloatArray]]:
-        return self.perception.last_lanes
 
     def step_record(self) -> dict[str, FloatArray]:
         return dict(self._record)
@@ -334,7 +325,7 @@ def make_corrected_loop(
     choice: str,
     contract: Contract,
     *,
-    perception: LearnedObserver | None = None,
+    perception: Perception | None = None,
     invariant_set: GridInvariantSet | None = None,
     monitor: bool | MonitorConfig = False,
     robust: RobustConfig = RobustConfig(),
@@ -347,6 +338,7 @@ def make_corrected_loop(
         from percorr.perception import load_perception
 
         perception = LearnedObserver(load_perception())
+    perception = perception_for(perception, getattr(contract, "y_names", ()))
     inv = invariant_set if invariant_set is not None else load_invariant_set()
     tracker = ChassisTracker()
     mon: ConsistencyMonitor | None = None

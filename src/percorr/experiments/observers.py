@@ -1,4 +1,6 @@
-"""Observer factory by name: ``perfect`` (h*), ``learned`` (h) and ``corrected`` (h + C_J)."""
+"""Observer factory by name: ``perfect`` (h*), ``learned`` (h), ``filtered`` (h + the lane
+filter, no contract) and ``corrected`` (h + C_J; through the lane filter when the contract was
+fitted on filtered outputs)."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ from percorr.experiments.runner import Observer, PerfectObs
 
 __all__ = ["DEFAULT_CONTRACT", "OBSERVERS", "load_contract_spec", "make_observer"]
 
-OBSERVERS = ("perfect", "learned", "corrected")
+OBSERVERS = ("perfect", "learned", "filtered", "corrected")
 DEFAULT_CONTRACT = "default"  # the contract shipped with the package
 
 
@@ -26,7 +28,8 @@ def load_contract_spec(spec: str | Path) -> object:
 def make_observer(name: str, contract: str | Path | None = None) -> Observer:
     """Build an observer for the closed loop.
 
-    ``learned`` and ``corrected`` load the shipped perception weights; ``corrected`` also loads
+    ``learned``, ``filtered`` and ``corrected`` load the shipped perception weights; ``filtered``
+    passes h's outputs through the lane filter (an ablation: no contract); ``corrected`` also loads
     ``contract`` (a file or a shipped name, default :data:`DEFAULT_CONTRACT`) and the shipped
     invariant set R, and corrects with the paper's risk function ``J``.
     """
@@ -34,16 +37,21 @@ def make_observer(name: str, contract: str | Path | None = None) -> Observer:
         raise ConfigError("a contract applies only to the corrected observer")
     if name == "perfect":
         return PerfectObs()
-    if name not in ("learned", "corrected"):
+    if name not in ("learned", "filtered", "corrected"):
         raise ConfigError(f"unknown observer {name!r}; known: {', '.join(OBSERVERS)}")
     from percorr.perception import LearnedObserver, load_perception
 
     h = LearnedObserver(load_perception())
     if name == "learned":
         return h
+    if name == "filtered":
+        from percorr.experiments.lane_filter import FilteredObserver
+
+        return FilteredObserver(h)
     from percorr.contracts import RiskFunction, RuntimeCorrector, load_invariant_set
     from percorr.experiments.corrected import CorrectedObserver
+    from percorr.experiments.lane_filter import perception_for
 
     ppc = load_contract_spec(contract if contract is not None else DEFAULT_CONTRACT)
     corrector = RuntimeCorrector(ppc, load_invariant_set(), RiskFunction.paper())  # type: ignore[arg-type]
-    return CorrectedObserver(h, corrector)
+    return CorrectedObserver(perception_for(h, getattr(ppc, "y_names", ())), corrector)
