@@ -24,7 +24,8 @@ def collect(
     lane_filter: bool = typer.Option(
         False,
         "--lane-filter",
-        help="Pass h's outputs through the lane filter; D's columns become yf_theta, yf_d_L.",
+        help="Pass h's outputs through the lane filter; D's y columns become "
+        "yf_theta, yf_d_L, y_d_F, yf_sd_d_L, yf_noise_d_L.",
     ),
 ) -> None:
     """Drive with h* and a safe controller while h runs on every frame; write D as Parquet."""
