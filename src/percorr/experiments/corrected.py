@@ -43,15 +43,9 @@ from percorr.sim.camera import Frame
 from percorr.sim.world import World
 from percorr.types import D_F, P_E, P_F, STATE_DIM, STATE_NAMES, V_E, V_F, Y_D_F, FloatArray
 
-__all__ = ["CorrectedObserver", "Perception", "contract_input"]
+__all__ = ["CorrectedObserver", "Perception"]
 
 Perception = LearnedObserver | FilteredObserver  # h, or h followed by the lane filter
-
-
-def contract_input(perception: Perception, y: FloatArray) -> FloatArray:
-    """What the contract reads this step: ``y`` itself, or with the lane filter its
-    :attr:`~percorr.experiments.lane_filter.FilteredObserver.features`."""
-    return perception.features if isinstance(perception, FilteredObserver) else y
 
 
 @dataclass
@@ -103,9 +97,7 @@ class CorrectedObserver(PerceptionView):
         y, frame = self.perception.observe(world, need_frame)
         if self._odometry.shape[0] != y.shape[0]:
             self.reset(y.shape[0])
-        out = self.corrector.correct(
-            contract_input(self.perception, y), self.context(y, world.ego_speed)
-        )
+        out = self.corrector.correct(self.contract_input(y), self.context(y, world.ego_speed))
         assert out.y_hat is not None and out.set is not None
         lower = np.full((y.shape[0], STATE_DIM), -np.inf)
         upper = np.full((y.shape[0], STATE_DIM), np.inf)
@@ -126,8 +118,7 @@ class CorrectedObserver(PerceptionView):
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
         """Keep the controller's lead-speed estimate and advance odometry by one step."""
-        if isinstance(self.perception, FilteredObserver):
-            self.perception.after_control(u, memory, dt)
+        self.forward_control(u, memory, dt)
         self._lead_speed = np.asarray(memory.lead_speed, dtype=np.float64).copy()
         v_e = self._record["x_hat"][:, V_E] if self._record else 0.0
         self._odometry = self._odometry + v_e * dt

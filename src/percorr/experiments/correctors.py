@@ -39,14 +39,14 @@ from percorr.contracts.grid_invariant import GridInvariantSet
 from percorr.contracts.risk_value import ValueCorrector
 from percorr.control import BatchController, ControllerMemory, make_batch_controller
 from percorr.errors import ConfigError
-from percorr.experiments.corrected import CorrectedObserver, Perception, contract_input
+from percorr.experiments.corrected import CorrectedObserver, Perception
 from percorr.experiments.evaluate import (
     ScenarioResult,
     evaluate,
     read_results,
     write_results_csv,
 )
-from percorr.experiments.lane_filter import FilteredObserver, PerceptionView, perception_for
+from percorr.experiments.lane_filter import PerceptionView, perception_for
 from percorr.experiments.monitor import (
     ConsistencyMonitor,
     FallbackPolicy,
@@ -219,7 +219,7 @@ class _RobustObserver(PerceptionView):
         if self.tracker.batch != b:
             self.tracker.reset(v_e)
         lead = v_e if self._lead_speed is None else self._lead_speed
-        pset = self.contract.predict_set(contract_input(self.perception, y))
+        pset = self.contract.predict_set(self.contract_input(y))
         nominal = None
         if self.robust.config.nominal == "paper":
             nominal = self._paper_observation(pset, y, v_e, lead)
@@ -253,8 +253,7 @@ class _RobustObserver(PerceptionView):
         return np.asarray(observation_from_state(res.x_hat))
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
-        if isinstance(self.perception, FilteredObserver):
-            self.perception.after_control(u, memory, dt)
+        self.forward_control(u, memory, dt)
         self._lead_speed = np.asarray(memory.lead_speed, dtype=np.float64).copy()
         y_hat = self.robust.y_hat
         x_hat = np.zeros((y_hat.shape[0], STATE_DIM))

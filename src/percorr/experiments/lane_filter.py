@@ -248,10 +248,21 @@ class LaneFilter:
 
 
 class PerceptionView:
-    """What an observer built on h shows of h's last frame (the episode film draws it): the
-    lead boxes, detection confidences and lane polylines of its ``perception``."""
+    """The part of an observer built on h that talks to its ``perception`` (h, or h followed by
+    the lane filter): what the contract reads, the applied controls passed on, and what the
+    episode film draws of h's last frame (lead boxes, detection confidences, lane polylines)."""
 
     perception: LearnedObserver | FilteredObserver
+
+    def contract_input(self, y: FloatArray) -> FloatArray:
+        """What the contract reads this step: ``y`` itself, or with the lane filter its
+        :attr:`FilteredObserver.features`."""
+        return self.perception.features if isinstance(self.perception, FilteredObserver) else y
+
+    def forward_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
+        """Pass the applied controls on to the lane filter, if there is one."""
+        if isinstance(self.perception, FilteredObserver):
+            self.perception.after_control(u, memory, dt)
 
     @property
     def last_boxes(self) -> FloatArray:
