@@ -1,10 +1,10 @@
 """Benchmark group ``contracts``: latency of the runtime correction ``y -> y_hat``.
 
 One observation at a time through the whole runtime module (BNN ``predict_set`` with N = 100,
-``C_J`` over the samples and hull corners, ``h*``) on one torch thread, against the paper's
-torchbnn-style peer (the same posterior sampled by N = 100 separate forward passes, then the same
-``C_J``). Also the batched BNN pass alone in numpy and in torch (the runtime uses the faster).
-"""
+``C_J`` over the samples and hull corners, ``h*``) on one thread (torch's and BLAS's), against
+the paper's torchbnn-style peer (the same posterior sampled by N = 100 separate forward passes,
+then the same ``C_J``). Also the batched BNN pass alone in numpy and in torch (the runtime uses
+the faster)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ import torch
 
 from percorr.contracts import BNNEstimator, RuntimeCorrector, make_synthetic_dataset
 from percorr.experiments.ppc_compare import TorchbnnPeer, acc_invariant_box, correction_latency
+from percorr.experiments.threads import one_thread
 from percorr.rng import make_rng
 from percorr.types import STATE_DIM
 
@@ -38,9 +39,7 @@ def run(quick: bool) -> dict[str, float]:
     est.conformalize(ds.Y[:500], ds.X[:500], confidence_level=0.9)
     ctx = np.zeros((ds.Y.shape[0], STATE_DIM))
     repeats = 500 if quick else 5000
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with one_thread():
         ours = RuntimeCorrector(est, acc_invariant_box())
         p50, p99 = correction_latency(ours, ds.Y, ctx, repeats)
         peer = RuntimeCorrector(TorchbnnPeer.from_estimator(est), acc_invariant_box())
@@ -53,8 +52,6 @@ def run(quick: bool) -> dict[str, float]:
         t0 = time.perf_counter()
         ours.correct(ds.Y, ctx)
         batch_ms = (time.perf_counter() - t0) * 1e3
-    finally:
-        torch.set_num_threads(old)
     return {
         "correction_latency_p50_ms": round(p50, 4),
         "correction_latency_p99_ms": round(p99, 4),

@@ -1,8 +1,9 @@
 """Benchmark group ``correction``: the corrected loop's cost for a batch of the 54 grid scenes.
 
+Everything here runs on one thread, torch's and BLAS's (:func:`one_thread`).
 ``correction_latency_b54_p99_ms`` (and ``_p50``): one correction of 54 observations with the
-paper's ``C_J`` on one torch thread (``predict_set`` of the shipped default contract, ``C_J``,
-``h*``); ``correction_latency_b54_p99_ms_<choice>`` the same for ``value``, ``channelwise`` and
+paper's ``C_J`` (``predict_set`` of the shipped default contract, ``C_J``, ``h*``);
+``correction_latency_b54_p99_ms_<choice>`` the same for ``value``, ``channelwise`` and
 ``robust`` (for ``robust``: the set, the controller on every candidate and the one-step checks).
 ``closed_loop_steps_per_s_b54_corrected_paper``: scene-steps per second of world + renderer + h
 + correction + C1-C3 with the paper's corrector (the ``perception`` group's
@@ -20,7 +21,6 @@ from functools import partial
 from typing import cast
 
 import numpy as np
-import torch
 
 from percorr.contracts import RuntimeCorrector, load_default_contract, load_invariant_set
 from percorr.contracts.corrector import Contract
@@ -32,6 +32,7 @@ from percorr.experiments.grid import scenario_grid
 from percorr.experiments.motion import ChassisTracker
 from percorr.experiments.robust import RobustController
 from percorr.experiments.runner import run_closed_loop
+from percorr.experiments.threads import one_thread
 from percorr.perception import LearnedObserver, load_perception
 from percorr.sim.world import World
 from percorr.types import STATE_DIM, V_E, V_F
@@ -63,9 +64,7 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
     inv = load_invariant_set()
     repeats = 50 if quick else 1000
     out: dict[str, float] = {}
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with one_thread():
         paper = RuntimeCorrector(contract, inv)
         p50, p99 = _percentiles(lambda: paper.correct(y, ctx), repeats)
         out["correction_latency_b54_p50_ms"] = round(p50, 3)
@@ -101,8 +100,6 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
 
             rate = median_rate(closed, n_steps * world.batch, 2 if quick else 3)
             out[key] = round(rate, 1)
-    finally:
-        torch.set_num_threads(old)
     return out
 
 

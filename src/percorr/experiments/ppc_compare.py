@@ -47,6 +47,7 @@ from percorr.contracts import (
     save_contract,
 )
 from percorr.contracts.toy import Adversaries, GapSystem, simulate
+from percorr.experiments.threads import one_thread
 from percorr.rng import make_rng
 from percorr.types import D_F, D_L, STATE_DIM, THETA, FloatArray
 
@@ -351,19 +352,10 @@ def _estimator_rows(
             est.predict_set(test.Y, calibrated=calibrated), test.X, transform=est.transform
         )
         corr = RuntimeCorrector(est, acc_invariant_box(), calibrated=calibrated)
-        with _one_thread():
+        with one_thread():
             p50, p99 = correction_latency(corr, test.Y, ctx, repeats)
         rows.append(_row(name, calibrated, rep, nll, est.fit_seconds, p50, p99))
     return rows
-
-
-class _one_thread:
-    def __enter__(self) -> None:
-        self.n = torch.get_num_threads()
-        torch.set_num_threads(1)
-
-    def __exit__(self, *exc: object) -> None:
-        torch.set_num_threads(self.n)
 
 
 def _theorem1_rows(
@@ -463,7 +455,7 @@ def run_comparison(
         c = bnn.config
         tx = bnn.transform.target(tr.X, bnn.x_names)
         tgt = np.concatenate([(tx - bnn.x_mean) / bnn.x_std, (tr.E - bnn.e_mean) / bnn.e_std], 1)
-        with _one_thread():  # as our trainer
+        with one_thread():  # as our trainer
             peer = TorchbnnPeer(bnn._sizes(), c.prior_sigma, c.n_samples).fit(
                 bnn, tr.Y, tgt, c.epochs, c.batch_size, c.lr, c.kl_weight, seed + 5
             )
@@ -476,7 +468,7 @@ def run_comparison(
             rep = conformance(
                 peer.predict_set(te.Y, calibrated=calibrated), te.X, transform=peer.transform
             )
-            with _one_thread():
+            with one_thread():
                 p50, p99 = correction_latency(
                     RuntimeCorrector(peer, acc_invariant_box()), te.Y, ctx, max(repeats // 10, 50)
                 )
