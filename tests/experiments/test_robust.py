@@ -4,9 +4,11 @@ worst gap, and the flagged safe action."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from percorr.contracts import SampleSet, load_invariant_set
 from percorr.control import make_batch_controller
+from percorr.errors import ConfigError
 from percorr.experiments.motion import ChassisTracker
 from percorr.experiments.robust import RobustConfig, RobustController
 from percorr.types import BRAKE, STEER, THROTTLE
@@ -87,3 +89,25 @@ def test_a_set_spanning_both_lane_edges_gets_the_flagged_max_min_steering():
     # both outward corners lie in R, and they need opposite steering: no command keeps both
     assert ctrl.safe_lateral.all()
     assert np.all(np.abs(u[:, STEER]) < 0.2)  # the max-min command is a compromise
+
+
+def test_paper_lateral_nominal_takes_the_paper_lateral_columns_and_h_gap():
+    """With a tight set deep inside R nothing is at stake, so the command is the controller's on
+    the nominal observation: theta, d_L from the paper's choice, d_F from h (inside the set)."""
+    tracker = ChassisTracker()
+    tracker.reset(np.full(3, 15.0))
+    base = make_batch_controller(["C1", "C2", "C3"])
+    ctrl = RobustController(base, R, tracker, RobustConfig(lattice=4, nominal="paper_lateral"))
+    y = np.array([[0.01, 0.2, 60.0], [-0.02, -0.3, 70.0], [0.0, 0.0, 80.0]])
+    half = np.array([0.01, 0.1, 1.0])
+    paper = y + np.array([0.005, 0.05, -0.9])  # another point of the set
+    v_e = np.full(3, 15.0)
+    mem = ctrl.init_memory(3, 20.0)
+    with pytest.raises(ConfigError, match="paper_lateral"):
+        ctrl.prepare(_set(y - half, y + half), v_e)
+    ctrl.prepare(_set(y - half, y + half), v_e, paper)
+    u, _ = ctrl.act(y, v_e, mem, 0.05)
+    expected = np.column_stack([paper[:, 0], paper[:, 1], y[:, 2]])
+    u_nom, _ = base.act(expected, v_e, mem, 0.05)
+    np.testing.assert_allclose(u, u_nom)
+    np.testing.assert_allclose(ctrl.y_hat, expected)

@@ -210,10 +210,9 @@ class RuntimeCorrector:
                 cand[:, n + 1] = np.where(ok[:, None], corner, cand[:, n])
         return cand
 
-    def correct(self, y: FloatArray, context: FloatArray | None = None) -> Correction:
-        """Correct a batch of observations ``y (B, dy)``; see :class:`Correction`."""
-        y = np.asarray(y, dtype=np.float64)
-        pset = self.contract.predict_set(y, calibrated=self.calibrated)
+    def choose(self, pset: SampleSet, context: FloatArray | None = None) -> Correction:
+        """``C_J`` on a set already predicted (no ``y_hat``, no ``set``): for callers that
+        change the set before choosing (the monitor) or need the choice beside another one."""
         cand = self.candidate_states(pset, context)
         valid = None
         if pset.quantile < 0.0:  # a shrunk hull: drop samples now outside it, and empty boxes
@@ -221,7 +220,13 @@ class RuntimeCorrector:
             valid = np.ones(cand.shape[:2], dtype=bool)
             valid[:, :n] = pset.sample_inside()
             valid[:, n:] = np.all(pset.lower <= pset.upper, axis=1)[:, None]
-        out = correct(cand, self.invariant_set, self.risk, self.fallback, valid)
+        return correct(cand, self.invariant_set, self.risk, self.fallback, valid)
+
+    def correct(self, y: FloatArray, context: FloatArray | None = None) -> Correction:
+        """Correct a batch of observations ``y (B, dy)``; see :class:`Correction`."""
+        y = np.asarray(y, dtype=np.float64)
+        pset = self.contract.predict_set(y, calibrated=self.calibrated)
+        out = self.choose(pset, context)
         y_hat = np.asarray(self.observe(out.x_hat), dtype=np.float64)
         if self.fallback == "observation" and out.fallback.any():
             # the contract may read more columns than the observation (filter features)

@@ -34,7 +34,7 @@ from typing import Any, cast
 import numpy as np
 
 from percorr.contracts import RiskFunction, RuntimeCorrector, SampleSet, load_invariant_set
-from percorr.contracts.corrector import Contract, correct
+from percorr.contracts.corrector import Contract
 from percorr.contracts.grid_invariant import GridInvariantSet
 from percorr.contracts.risk_value import ValueCorrector
 from percorr.control import BatchController, ControllerMemory, make_batch_controller
@@ -221,7 +221,7 @@ class _RobustObserver(PerceptionView):
         lead = v_e if self._lead_speed is None else self._lead_speed
         pset = self.contract.predict_set(self.contract_input(y))
         nominal = None
-        if self.robust.config.nominal == "paper":
+        if self.robust.config.nominal in ("paper", "paper_lateral"):
             nominal = self._paper_observation(pset, y, v_e, lead)
         self.robust.prepare(pset, lead, nominal)
         self.robust.fallback_rows = None if self.monitor is None else self.monitor.fallback.copy()
@@ -242,14 +242,7 @@ class _RobustObserver(PerceptionView):
         ctx[:, P_E], ctx[:, V_E], ctx[:, V_F] = self._odometry, v_e, lead
         ctx[:, D_F] = y[:, Y_D_F]
         ctx[:, P_F] = ctx[:, P_E] + ctx[:, D_F]
-        cand = self._paper.candidate_states(pset, ctx)
-        valid = None
-        if pset.quantile < 0.0:
-            n = pset.n_samples
-            valid = np.ones(cand.shape[:2], dtype=bool)
-            valid[:, :n] = pset.sample_inside()
-            valid[:, n:] = np.all(pset.lower <= pset.upper, axis=1)[:, None]
-        res = correct(cand, self.robust.invariant_set, self._paper.risk, "riskiest", valid)
+        res = self._paper.choose(pset, ctx)
         return np.asarray(observation_from_state(res.x_hat))
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:

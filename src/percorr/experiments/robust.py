@@ -12,7 +12,10 @@ Per step and scene, with the set's box over ``(theta, d_L, d_F)``:
   (h's ``y`` itself when it lies in the set: the correction then changes nothing unless it
   must); ``nominal="centre"``: on the box's centre (the contract's own estimate);
   ``nominal="paper"``: on the paper's corrected observation ``h*(C_J(M^-1(y)))``, which makes
-  ``robust`` a one-step safety filter around the paper's corrector;
+  ``robust`` a one-step safety filter around the paper's corrector; ``nominal="paper_lateral"``:
+  the paper's corrected ``theta, d_L`` with h's gap projected onto the box (on R the paper's
+  ``J`` is decided by its ``d_L`` term, so its ``d_F`` is whatever the chosen sample carried;
+  the pedals are checked against the worst gap below in any case);
 * **longitudinal** (pedals): ``R_long`` and the gap's one-step map are monotone in ``d_F``, so
   the box's smallest gap inside ``R_long`` is the worst candidate for every pedal command. The
   pedal candidates, in order of preference, are the nominal ones, the controller's on the worst
@@ -65,7 +68,7 @@ from percorr.types import (
 __all__ = ["RobustConfig", "RobustController", "lateral_table"]
 
 
-NOMINALS = ("observation", "centre", "paper")
+NOMINALS = ("observation", "centre", "paper", "paper_lateral")
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,8 @@ class RobustConfig:
 
     lattice: int = 5  # grid points per lateral column of the set's box (lattice**2 states)
     bounds: MotionBounds = field(default_factory=MotionBounds)
-    nominal: Literal["observation", "centre", "paper"] = "observation"  # see the module docstring
+    # see the module docstring
+    nominal: Literal["observation", "centre", "paper", "paper_lateral"] = "observation"
 
     def __post_init__(self) -> None:
         if self.lattice < 2:
@@ -179,11 +183,14 @@ class RobustController:
         self, pset: SampleSet, lead_speed: FloatArray, nominal: FloatArray | None = None
     ) -> None:
         """The step's set ``M^-1(y)`` (over ``theta, d_L, d_F``), the lead-speed estimate and,
-        for ``nominal="paper"``, the paper's corrected observation ``h*(C_J(M^-1(y)))``."""
+        for ``nominal="paper"`` and ``"paper_lateral"``, the paper's corrected observation
+        ``h*(C_J(M^-1(y)))``."""
         if tuple(pset.names) != ("theta", "d_L", "d_F"):
             raise ConfigError(f"robust needs a set over theta, d_L, d_F, got {pset.names}")
-        if self.config.nominal == "paper" and nominal is None:
-            raise ConfigError("nominal='paper' needs the paper's corrected observation")
+        if self.config.nominal in ("paper", "paper_lateral") and nominal is None:
+            raise ConfigError(
+                f"nominal={self.config.nominal!r} needs the paper's corrected observation"
+            )
         self._set = pset
         self._v_f = np.asarray(lead_speed, dtype=np.float64)
         self._nominal = None if nominal is None else np.asarray(nominal, dtype=np.float64)
@@ -212,6 +219,10 @@ class RobustController:
                 hi[:, Y_D_F] >= NO_LEAD_DISTANCE, y[:, Y_D_F], centre[:, Y_D_F]
             )
             y_nom = _encode_range(np.clip(centre, lo, hi))
+        elif self.config.nominal == "paper_lateral":
+            assert self._nominal is not None
+            y_nom = _encode_range(np.clip(y, lo, hi))
+            y_nom[:, [Y_THETA, Y_D_L]] = self._nominal[:, [Y_THETA, Y_D_L]]
         else:
             y_nom = _encode_range(np.clip(y, lo, hi))
         # lateral lattice over the box face
