@@ -56,6 +56,37 @@ def test_tightening_intersects_with_the_propagated_set():
     assert not mon.fired.any()
 
 
+def test_vote_overrules_one_stray_set_in_either_direction():
+    """Five sets, one of which may miss: four agreeing sets tighten the box below any single
+    one's width, and a stray new set (too far right) is out-voted rather than trusted.
+    Headings are known to 5 mrad so that the propagation barely widens the old sets."""
+    mon = ConsistencyMonitor(MonitorConfig(tighten="vote", vote_window=5, vote_misses=1))
+    centres = [0.0, 0.1, -0.1, 0.05]  # d_L centres of four agreeing sets, 0.6 m wide each
+    for c in centres:
+        u = _straight(mon, 10.0, 1)
+        used = mon.filter(_set(*_box((0.0, c, 40.0), (0.005, 0.3, 3.0), 1)))
+        mon.end_step(u)
+    assert used.upper[0, 1] - used.lower[0, 1] < 0.6  # tighter than one set
+    lo_before, hi_before = used.lower[0, 1], used.upper[0, 1]
+    mon.begin_step(np.full(1, 10.0))
+    stray = mon.filter(_set(*_box((0.0, -1.0, 40.0), (0.005, 0.3, 3.0), 1)))
+    # the stray set [-1.3, -0.7] is out-voted: the box stays about where the others put it
+    assert stray.lower[0, 1] > -0.7 and stray.upper[0, 1] > 0.2
+    assert abs(stray.upper[0, 1] - hi_before) < 0.2 and lo_before - stray.lower[0, 1] < 0.3
+
+
+def test_vote_needs_more_sets_than_misses_and_a_valid_count():
+    with pytest.raises(ConfigError, match="vote_misses"):
+        MonitorConfig(vote_window=3, vote_misses=3)
+    mon = ConsistencyMonitor(MonitorConfig(tighten="vote", vote_misses=1))
+    u = _straight(mon, 10.0, 1)
+    lo, hi = _box((0.0, 0.4, 40.0), (0.05, 0.3, 3.0), 1)
+    used = mon.filter(_set(lo, hi))  # one set so far: nothing to vote with, the new set is used
+    np.testing.assert_array_equal(used.lower, lo)
+    np.testing.assert_array_equal(used.upper, hi)
+    mon.end_step(u)
+
+
 def test_a_jump_fires_coasts_on_the_propagated_set_and_holds_the_fallback():
     cfg = MonitorConfig(hold=0.5)  # 10 steps of 0.05 s
     mon = ConsistencyMonitor(cfg)

@@ -57,8 +57,8 @@ from percorr.types import Y_D_F, BoolArray, FloatArray, lead_seen
 __all__ = ["ConsistencyMonitor", "FallbackPolicy", "MonitorConfig", "MonitoredContract"]
 
 _COLUMNS = ("theta", "d_L", "d_F")
-Tighten = Literal["off", "last", "all"]
-TIGHTEN_MODES = ("off", "last", "all")
+Tighten = Literal["off", "last", "all", "vote"]
+TIGHTEN_MODES = ("off", "last", "all", "vote")
 
 
 @dataclass(frozen=True)
@@ -71,10 +71,14 @@ class MonitorConfig:
     hold: float = 1.0  # [s] fallback lasts until the sets have agreed this long
     fallback_speed: float = 9.0  # [m/s] set speed cap in fallback mode
     gap_time: float = 1.0  # [s] extra gap kept in fallback mode: gap_time * v_E
+    vote_window: int = 5  # "vote": the new set and the last vote_window - 1 ones, propagated
+    vote_misses: int = 1  # "vote": how many of them may miss the true state on each face
 
     def __post_init__(self) -> None:
         if self.tighten not in TIGHTEN_MODES or self.tighten_gap not in TIGHTEN_MODES:
             raise ConfigError(f"MonitorConfig.tighten(_gap) must be one of {TIGHTEN_MODES}")
+        if not 0 <= self.vote_misses < self.vote_window:
+            raise ConfigError("MonitorConfig needs 0 <= vote_misses < vote_window")
         for name in ("hold", "fallback_speed", "gap_time"):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"MonitorConfig.{name} must be >= 0")
@@ -102,6 +106,9 @@ class ConsistencyMonitor:
         self._new_hi = np.zeros((0, 3))
         self._raw_lo = np.zeros((0, 3))
         self._raw_hi = np.zeros((0, 3))
+        self._hist_lo = np.zeros((0, 0, 3))  # (window - 1, B, 3): past new sets, propagated
+        self._hist_hi = np.zeros((0, 0, 3))
+        self._hist_ok = np.zeros((0, 0), dtype=bool)
         self.fired_lateral = np.zeros(0, dtype=bool)
         self.fired_gap = np.zeros(0, dtype=bool)
         self.fallback = np.zeros(0, dtype=bool)
@@ -113,6 +120,10 @@ class ConsistencyMonitor:
         self._raw_lo = np.zeros((batch, 3))
         self._raw_hi = np.zeros((batch, 3))
         self._have = np.zeros(batch, dtype=bool)
+        w = self.config.vote_window - 1
+        self._hist_lo = np.zeros((w, batch, 3))
+        self._hist_hi = np.zeros((w, batch, 3))
+        self._hist_ok = np.zeros((w, batch), dtype=bool)
         self._agree_steps = np.full(batch, 1 << 30, dtype=np.int64)
         self.fired_lateral = np.zeros(batch, dtype=bool)
         self.fired_gap = np.zeros(batch, dtype=bool)
@@ -151,7 +162,10 @@ class ConsistencyMonitor:
             agree = np.all(np.maximum(lo[:, cols], p_lo) <= np.minimum(hi[:, cols], p_hi), axis=1)
             fired = have & ~agree
             fired_by.append(fired)
-            if mode != "off":
+            if mode == "vote":
+                v_lo, v_hi = self._vote(lo, hi, cols)
+                out_lo[:, cols], out_hi[:, cols] = v_lo, v_hi
+            elif mode != "off":
                 q_lo, q_hi = (
                     (p_lo, p_hi)
                     if mode == "all"
@@ -179,6 +193,26 @@ class ConsistencyMonitor:
             samples, out_lo, out_hi, pset.names, pset.scale, pset.quantile, pset.calibrated
         )
 
+    def _vote(self, lo: FloatArray, hi: FloatArray, cols: slice) -> tuple[FloatArray, FloatArray]:
+        """The consensus box of the new set and the propagated past ones (mode ``"vote"``).
+
+        Each face is the ``(m + 1)``-th tightest of the sets' faces, ``m = vote_misses``: it
+        holds the true state whenever at most ``m`` of the sets missed it on that side, so one
+        stray set can neither cut the true state off nor widen the box. Rows with too few sets
+        so far, or whose consensus is empty, keep the new set.
+        """
+        m = self.config.vote_misses
+        ok = np.concatenate([np.ones((1, lo.shape[0]), dtype=bool), self._hist_ok])[..., None]
+        los = np.where(ok, np.concatenate([lo[None, :, cols], self._hist_lo[:, :, cols]]), -np.inf)
+        his = np.where(ok, np.concatenate([hi[None, :, cols], self._hist_hi[:, :, cols]]), np.inf)
+        v_lo = -np.sort(-los, axis=0)[m]
+        v_hi = np.sort(his, axis=0)[m]
+        use = (ok[:, :, 0].sum(axis=0) > m) & np.all(v_lo <= v_hi, axis=1)
+        return (
+            np.where(use[:, None], v_lo, lo[:, cols]),
+            np.where(use[:, None], v_hi, hi[:, cols]),
+        )
+
     def end_step(self, controls: FloatArray) -> None:
         """Propagate this step's sets (used and new) through the applied controls ``(B, 3)``,
         then advance the chassis."""
@@ -188,6 +222,16 @@ class ConsistencyMonitor:
         self._raw_lo, self._raw_hi = propagate_box(
             self._new_lo, self._new_hi, dx, dy, dpsi, dt, bounds
         )
+        if self._hist_ok.shape[0]:
+            w, b = self._hist_ok.shape
+            past_lo = self._hist_lo.reshape(w * b, 3)
+            past_hi = self._hist_hi.reshape(w * b, 3)
+            past_lo, past_hi = propagate_box(
+                past_lo, past_hi, np.tile(dx, w), np.tile(dy, w), np.tile(dpsi, w), dt, bounds
+            )
+            self._hist_lo = np.concatenate([self._raw_lo[None], past_lo.reshape(w, b, 3)[:-1]])
+            self._hist_hi = np.concatenate([self._raw_hi[None], past_hi.reshape(w, b, 3)[:-1]])
+            self._hist_ok = np.concatenate([np.ones((1, b), dtype=bool), self._hist_ok[:-1]])
         self._have = np.ones(self._lo.shape[0], dtype=bool)
         self.tracker.advance(controls)
 
