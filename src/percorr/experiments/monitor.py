@@ -18,7 +18,12 @@ that both contain it intersect. Each step, per channel (lateral: ``theta, d_L``;
   the side that matters (the lead never moves backwards: the smallest gap can shrink only by
   the ego's own travel), while far-range sets in fog reach below the collision distance
   (lower bounds of -30 m with the lead 60 m ahead); the gap default is ``"all"``, which keeps
-  the largest lower bound seen, reduced by the ego's travel since;
+  the largest lower bound seen, reduced by the ego's travel since. ``"vote"`` takes each face
+  as the ``(m + 1)``-th tightest among the new set and the last ``vote_window - 1`` ones moved
+  to the present (``m = vote_misses``): right whenever at most ``m`` of them missed on that
+  side, so one stray set neither cuts the true state off nor widens the box (laterally on the
+  development grid it covers more and is narrower, yet recovers fewer scenarios than
+  ``"off"``; see the README);
 * they are **disjoint**: at least one of the two sets missed the true state, so the contract has
   detectably failed to conform (the monitor *fires*). The set used is ``P_t``: the car coasts on
   the last set it used, moved through its own motion.
