@@ -125,7 +125,9 @@ class ConsistencyMonitor:
         self._raw_lo = np.zeros((batch, 3))
         self._raw_hi = np.zeros((batch, 3))
         self._have = np.zeros(batch, dtype=bool)
-        w = self.config.vote_window - 1
+        # past sets are kept (and moved every step) only when a channel votes
+        voting = "vote" in (self.config.tighten, self.config.tighten_gap)
+        w = self.config.vote_window - 1 if voting else 0
         self._hist_lo = np.zeros((w, batch, 3))
         self._hist_hi = np.zeros((w, batch, 3))
         self._hist_ok = np.zeros((w, batch), dtype=bool)
