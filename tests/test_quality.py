@@ -36,7 +36,7 @@ def test_deptry_declared_dependencies_match_imports() -> None:
 
 
 def test_import_linter_layer_contracts() -> None:
-    """The layer rules in pyproject.toml's [tool.importlinter] (see DESIGN.md)."""
+    """The layer rules in pyproject.toml's [tool.importlinter] (see percorr/__init__.py)."""
     config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
     names = [c["name"] for c in config["tool"]["importlinter"]["contracts"]]
     lint_imports = Path(sys.executable).with_name("lint-imports")
@@ -44,3 +44,33 @@ def test_import_linter_layer_contracts() -> None:
     assert res.returncode == 0, res.stdout + res.stderr
     for name in names:  # every configured contract was checked and kept
         assert f"{name} KEPT" in res.stdout, res.stdout
+
+
+def test_the_runtime_loads_numpy_only() -> None:
+    """What a user deploys imports no simulator, perception, torch, scipy, pyarrow or plots
+    when it runs (the import-linter contract checks the static imports)."""
+    code = (
+        "import sys; import percorr.runtime; "
+        "heavy = ('torch', 'scipy', 'pyarrow', 'matplotlib', 'gymnasium', 'percorr.sim', "
+        "'percorr.perception', 'percorr.control', 'percorr.experiment'); "
+        "print(','.join(m for m in heavy if m in sys.modules))"
+    )
+    res = _run(sys.executable, "-c", code)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "", f"percorr.runtime loaded {res.stdout.strip()}"
+
+
+def test_contracts_load_lazily_and_old_names_warn() -> None:
+    """``percorr.contracts.sets`` loads without torch; every public name resolves; a moved name
+    still resolves, with a DeprecationWarning naming its new home."""
+    code = (
+        "import sys, warnings; import percorr.contracts.sets; "
+        "assert 'torch' not in sys.modules and 'pyarrow' not in sys.modules; "
+        "import percorr.contracts as c; "
+        "[getattr(c, n) for n in c.__all__]; "
+        "warnings.simplefilter('error'); "
+        "exec('try:\\n    c.RuntimeCorrector\\nexcept DeprecationWarning as e:\\n    print(e)')"
+    )
+    res = _run(sys.executable, "-c", code)
+    assert res.returncode == 0, res.stderr
+    assert "percorr.runtime.corrector" in res.stdout, res.stdout

@@ -69,6 +69,16 @@ STEER: Final = 2
 LANE_WIDTH: Final = 3.5  # [m]
 SENSOR_RANGE: Final = 100.0  # [m] beyond this centre-to-centre gap a lead is "not seen"
 NO_LEAD_DISTANCE: Final = 1000.0  # [m] d_F encoding of "no lead seen"
+VEHICLE_LENGTH: Final = 4.79  # [m] W: Tesla-Model-3-like length, bumper to bumper (approximate)
+MAX_CURVATURE: Final = 1.0 / 150.0  # [1/m] largest |lane curvature| of T1-T3, R's assumption
+# [%, %, deg, deg] normalisation of the weather fields in distances between weathers
+WEATHER_SCALE: Final = {
+    "fog_density": 100.0,
+    "precipitation": 100.0,
+    "sun_altitude_angle": 90.0,
+    "sun_azimuth_angle": 180.0,
+}
+DT: Final = 0.05  # [s] the world's time step (20 Hz, CARLA's usual fixed delta)
 
 
 def wrap_to_pi(angle: NDArray[np.floating] | float) -> FloatArray:

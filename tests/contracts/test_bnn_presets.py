@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from percorr.contracts import BNNEstimator, conformance, make_estimator, make_synthetic_dataset
+from percorr.contracts import BNNEstimator, conformance, make_estimator
 from percorr.errors import ConfigError
-from percorr.experiments.bnn_diagnosis import layer_stats
 from percorr.rng import make_rng
+from percorr.studies.bnn_diagnosis import layer_stats
+from percorr.studies.synthetic import make_synthetic_dataset
 
 COLS = ("theta", "d_L", "d_F")
 

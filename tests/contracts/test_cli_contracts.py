@@ -3,8 +3,9 @@ import json
 import pytest
 
 from percorr.cli import run_app
-from percorr.contracts import load_contract, make_synthetic_dataset
+from percorr.contracts import load_contract
 from percorr.rng import make_rng
+from percorr.studies.synthetic import make_synthetic_dataset
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +83,7 @@ def test_errors_are_one_line_with_exit_code_2(files, capsys):
 
 
 def test_bench_group_reports_the_latency_keys():
-    from percorr.experiments import bench_contracts
+    from percorr.bench import contracts as bench_contracts
 
     res = bench_contracts.run(True)
     for key in (

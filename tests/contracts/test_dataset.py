@@ -5,10 +5,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from percorr.contracts import PairDataset, load_dataset, make_synthetic_dataset
+from percorr.contracts import PairDataset, load_dataset
 from percorr.contracts.dataset import DATASET_METADATA_KEY
 from percorr.errors import ConfigError
 from percorr.rng import make_rng
+from percorr.studies.synthetic import make_synthetic_dataset
 
 
 def _small() -> PairDataset:

@@ -9,11 +9,11 @@ from percorr.contracts import (
     conformance,
     load_contract,
     make_estimator,
-    make_synthetic_dataset,
     save_contract,
 )
 from percorr.errors import ConfigError, NotFittedError
 from percorr.rng import make_rng
+from percorr.studies.synthetic import make_synthetic_dataset
 
 COLS = ("theta", "d_L", "d_F")
 

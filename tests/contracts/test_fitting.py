@@ -5,15 +5,10 @@ import numpy as np
 import pytest
 
 from percorr.cli import run_app
-from percorr.contracts import (
-    D_SPLIT,
-    ContractSplit,
-    load_contract,
-    make_synthetic_dataset,
-    split_dataset,
-)
+from percorr.contracts import D_SPLIT, ContractSplit, load_contract, split_dataset
 from percorr.errors import ConfigError
 from percorr.rng import make_rng
+from percorr.studies.synthetic import make_synthetic_dataset
 
 
 def test_documented_split_of_d():

@@ -5,14 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from percorr.contracts import (
-    box_score,
-    conformal_quantile,
-    conformance,
-    make_estimator,
-    make_synthetic_dataset,
-)
+from percorr.contracts import box_score, conformal_quantile, conformance, make_estimator
 from percorr.rng import make_rng
+from percorr.studies.synthetic import make_synthetic_dataset
 
 COLS = ("theta", "d_L", "d_F")
 

@@ -12,7 +12,7 @@ from percorr.contracts import (
     conformance_rows,
 )
 from percorr.errors import ConfigError
-from percorr.experiments.conformance_report import conformance_report, markdown_table
+from percorr.experiment.conformance_report import conformance_report, markdown_table
 
 Y_NAMES = ("y_theta", "y_d_L", "y_d_F")
 X_NAMES = ("theta", "d_L", "d_F")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from percorr.cli import run_app
-from percorr.experiments.perception_report import REPORT_COLUMNS
+from percorr.experiment.perception_report import REPORT_COLUMNS
 from percorr.perception import load_weights
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from percorr.control import make_batch_controller
-from percorr.experiments.grid import grid_scenario
+from percorr.experiment.grid import grid_scenario
 from percorr.perception import LearnedObserver, LearnedPerception, load_perception
 from percorr.sim.world import World
 from percorr.types import NO_LEAD_DISTANCE

@@ -19,9 +19,9 @@ def audit_risk(
 ) -> None:
     """Definition 2 audited on R: pairs of states, the action for the one the corrector picks,
     and how often the other state leaves R (paper's J, value, channelwise, robust)."""
-    from percorr.contracts import load_invariant_set
-    from percorr.experiments.audit import AUDIT_COLUMNS, audit_risk, audit_table
-    from percorr.experiments.correctors import write_csv
+    from percorr.experiment.corrector_runs import write_csv
+    from percorr.runtime.invariant import load_invariant_set
+    from percorr.studies.audit import AUDIT_COLUMNS, audit_risk, audit_table
 
     names = parse_names(controllers)
     bad = [c for c in names if c not in ("C1", "C2", "C3")]
@@ -49,7 +49,7 @@ def theorem1_lane(
 ) -> None:
     """Theorem 1 on lane keeping with car following and an exact contract: h alone, the
     paper's J, value, channelwise and robust side by side, under seven adversary families."""
-    from percorr.experiments.theorem1_lane import lane_check, write_lane_check
+    from percorr.studies.theorem1_lane import lane_check, write_lane_check
 
     if runs < 7 or steps < 1:
         fail("--runs must be >= 7 (one per adversary kind) and --steps >= 1")
@@ -75,7 +75,7 @@ def evaluate_correctors(
     """Run the grid with each corrector (h* and h too, if their results are missing) and write
     tables/correctors.{md,csv}: recovered, regressions, time increases, fallback and monitor
     rates side by side."""
-    from percorr.experiments.correctors import (
+    from percorr.experiment.corrector_runs import (
         CORRECTORS,
         corrector_comparison,
         corrector_label,
@@ -84,7 +84,7 @@ def evaluate_correctors(
         run_corrector,
         write_comparison,
     )
-    from percorr.experiments.grid import scenario_grid
+    from percorr.experiment.grid import scenario_grid
 
     chosen = parse_names(correctors)
     bad = [c for c in chosen if c not in CORRECTORS]

@@ -16,7 +16,7 @@ def bench(
     quick: bool = typer.Option(False, help="Fewer repetitions (for smoke tests)."),
 ) -> None:
     """Measure throughput and latency of the world, renderer, perception and corrector."""
-    from percorr.experiments import bench as bench_mod
+    from percorr import bench as bench_mod
 
     groups = parse_names(only) or list(bench_mod.GROUPS)
     unknown = [g for g in groups if g not in bench_mod.GROUPS]

@@ -29,7 +29,7 @@ def collect(
     ),
 ) -> None:
     """Drive with h* and a safe controller while h runs on every frame; write D as Parquet."""
-    from percorr.experiments.collect import (
+    from percorr.experiment.collect import (
         CollectConfig,
         check_writable,
         collect_run,

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from percorr.cli._app import app, fail, parse_names
+from percorr.util.files import write_json
 
 
 def _sha256(path: Path) -> str:
@@ -100,7 +101,7 @@ def fit_ppc(
 
 def _with_progress(est: object, label: str) -> None:
     """Show training progress (epochs) on stderr through the estimator's epoch hook."""
-    from percorr.experiments.progress import Progress
+    from percorr.util.progress import Progress
 
     total = int(est.config.epochs)  # type: ignore[attr-defined]
     bar = Progress(total, label)
@@ -183,8 +184,7 @@ def _fit_split(
             command=cmd,
             file_sha256=_sha256(out),
         )
-        card.parent.mkdir(parents=True, exist_ok=True)
-        card.write_text(json.dumps(body, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+        write_json(card, body, indent=2)
         typer.echo(f"wrote {card}")
 
 
@@ -260,7 +260,7 @@ def compare_ppc(
 ) -> None:
     """Compare every estimator, calibrated and not (synthetic data + Theorem 1, or D)."""
     if data is not None:
-        from percorr.experiments.ppc_acc import run_acc_comparison
+        from percorr.studies.ppc_acc import run_acc_comparison
 
         _, choice = run_acc_comparison(
             data,
@@ -274,7 +274,7 @@ def compare_ppc(
         typer.echo((out_dir / "ppc_acc_comparison.md").read_text(encoding="utf-8"))
         typer.echo(f"shipped default by the rule: {choice['method']} ({choice['preset']})")
         return
-    from percorr.experiments.ppc_compare import run_comparison
+    from percorr.studies.ppc_compare import run_comparison
 
     if n < 100:
         fail(f"--n must be at least 100, got {n}")
@@ -329,7 +329,7 @@ def conformance_report_cmd(
         load_default_contract,
         split_dataset,
     )
-    from percorr.experiments.conformance_report import conformance_report
+    from percorr.experiment.conformance_report import conformance_report
 
     paths = [*data, *(files or [])]
     if not paths and heldout is None:
@@ -380,7 +380,7 @@ def conformance_report_cmd(
         "continuous episodes are not, so the true uncertainty is larger.",
         calibrated=not raw,
     )
-    from percorr.experiments.conformance_report import markdown_table
+    from percorr.experiment.conformance_report import markdown_table
 
     typer.echo(markdown_table(rows))
     typer.echo(f"wrote {out.with_suffix('.csv')} and {out.with_suffix('.md')}")

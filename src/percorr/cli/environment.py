@@ -97,8 +97,8 @@ def env_report(
     Writes environment.csv (one row per data source x method x weather) and environment.png.
     """
     from percorr.contracts.environment import load_environment_estimator
-    from percorr.experiments.environment import write_environment_report
-    from percorr.experiments.observers import load_contract_spec
+    from percorr.experiment.environment_report import write_environment_report
+    from percorr.experiment.observers import load_contract_spec
 
     if pairs <= 0:
         fail(f"--pairs must be positive, got {pairs}")

@@ -11,8 +11,8 @@ import typer
 from percorr.cli._app import app, contract_option, fail, parse_names
 
 if TYPE_CHECKING:
-    from percorr.experiments.backends import BatchResult
-    from percorr.experiments.evaluate import ScenarioResult
+    from percorr.experiment.evaluate import ScenarioResult
+    from percorr.search.backends import BatchResult
     from percorr.sim.scenario import Scenario
 
 
@@ -48,9 +48,9 @@ def evaluate(
     and feeds h* of it to the controller; results.csv then also reports fallback rate, set
     widths, how much the correction changed y, and the set's coverage of the true state.
     """
-    from percorr.experiments.evaluate import evaluate_batch, safety_table, write_results_csv
-    from percorr.experiments.grid import scenario_grid, select_scenarios
-    from percorr.experiments.observers import make_observer
+    from percorr.experiment.evaluate import evaluate_batch, safety_table, write_results_csv
+    from percorr.experiment.grid import scenario_grid, select_scenarios
+    from percorr.experiment.observers import make_observer
     from percorr.sim.scenario import load_scenarios_toml
 
     if scenarios and scenario_file is not None:
@@ -84,14 +84,14 @@ def _sweep(
     out: Path,
 ) -> list[ScenarioResult]:
     """The scenarios as a resumable sweep of batches on a backend (same rows, same order)."""
-    from percorr.experiments.backends import (
+    from percorr.search.backends import (
         ObserverSpec,
         make_backend,
         run_sweep,
         split_batches,
         sweep_rows,
     )
-    from percorr.experiments.progress import Progress
+    from percorr.util.progress import Progress
 
     jobs = split_batches(chosen, size)
     spec = ObserverSpec.create(observer, contract)

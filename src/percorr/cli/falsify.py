@@ -41,10 +41,10 @@ def falsify(
     the printed `percorr evaluate` command), summary.json, comparison.md and
     failures_vs_simulations.png. Rerunning the same command with the same --out resumes.
     """
-    from percorr.experiments.backends import ObserverSpec, make_backend
-    from percorr.experiments.falsify import FalsifyConfig, load_search_space
-    from percorr.experiments.falsify import falsify as run_falsify
-    from percorr.experiments.progress import Progress
+    from percorr.search.backends import ObserverSpec, make_backend
+    from percorr.search.falsify import FalsifyConfig, load_search_space
+    from percorr.search.falsify import falsify as run_falsify
+    from percorr.util.progress import Progress
 
     if contract and observer != "corrected":
         fail("--contract applies only to --observer corrected")

@@ -24,7 +24,7 @@ def invariant_set(
     Writes OUT/invariant_set.npz, OUT/invariant_check.json, OUT/invariant_traces.npz and
     OUT/invariant_set.png, and prints the share of next states inside R per controller.
     """
-    from percorr.experiments.invariant import InvariantConfig, build_invariant_set
+    from percorr.experiment.invariant_set import InvariantConfig, build_invariant_set
 
     if samples < 10_000 and not quick:
         fail(f"--samples must be at least 10000 (got {samples}); --quick allows fewer")

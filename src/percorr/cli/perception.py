@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import typer
 
 from percorr.cli._app import app, fail, parse_names
+from percorr.util.files import write_json
 
 
 def _set_threads(threads: int) -> None:
@@ -51,7 +51,7 @@ def train_perception_cmd(
     result = train_perception(cfg, CameraConfig(), progress=progress)
     save_weights(target, result.net, CameraConfig(), result.meta)
     card = {"meta": result.meta, "history": result.history}
-    target.with_suffix(".json").write_text(json.dumps(card, indent=1, sort_keys=True) + "\n")
+    write_json(target.with_suffix(".json"), card, indent=1, sort_keys=True)
     val = result.history[-1].get("val_total", float("nan"))
     typer.echo(
         f"trained in {result.seconds / 60:.1f} min; validation loss {val:.4f}; "
@@ -74,7 +74,7 @@ def perception_report_cmd(
 ) -> None:
     """Per-weather accuracy of h: detection recall by distance band, false-positive rate and
     d_F, d_L, theta errors; writes a CSV and a figure per weather."""
-    from percorr.experiments.perception_report import write_report
+    from percorr.experiment.perception_report import write_report
     from percorr.perception import load_perception
     from percorr.sim.weather import TEST_WEATHERS, TRAIN_WEATHERS
 

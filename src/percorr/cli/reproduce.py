@@ -33,7 +33,7 @@ def reproduce(
     set R, the accuracy report of h, the 54 scenarios with h, conformance of the shipped
     contracts in the test weathers, the 54 scenarios with h corrected (Tables I-II,
     summary.json, Figures 3-4, a film), environment inference and results/report.html."""
-    from percorr.experiments.reproduce import reproduce as run
+    from percorr.experiment.reproduce import reproduce as run
 
     for line in run(
         out, seed=seed, learned=learned, invariant=invariant, correctors=correctors, jobs=jobs

@@ -29,14 +29,10 @@ def severity_map(
 ) -> None:
     """Run h and h corrected on every fog x rain cell x track x controller; write severity.csv,
     severity_map.png and timing.json. Resumable: batches already in OUT/batches are skipped."""
-    from percorr.experiments.backends import BACKENDS
-    from percorr.experiments.observers import load_contract_spec
-    from percorr.experiments.severity import (
-        SeverityConfig,
-        read_severity_csv,
-        run_severity_map,
-        severity_summary,
-    )
+    from percorr.experiment.observers import load_contract_spec
+    from percorr.experiment.severity_report import read_severity_csv, severity_summary
+    from percorr.search.backends import BACKENDS
+    from percorr.search.severity import SeverityConfig, run_severity_map
 
     config = SeverityConfig(
         grid=grid,

@@ -24,7 +24,7 @@ def render(
     ),
 ) -> None:
     """Write a contact sheet of camera frames: one row per track, one column per weather."""
-    from percorr.experiments.reproduce import write_contact_sheet
+    from percorr.experiment.reproduce import write_contact_sheet
 
     track_names, weather_names = parse_names(tracks), parse_names(weathers)
     if not track_names or not weather_names:
@@ -55,7 +55,7 @@ def episode(
     scale: int = typer.Option(2, min=1, max=6, help="Upscaling factor of the GIF frames."),
 ) -> None:
     """Drive one scenario, write a GIF of the camera view and a top-down trajectory plot."""
-    from percorr.experiments.episode import run_episode_files
+    from percorr.experiment.episode import run_episode_files
 
     result = run_episode_files(
         track=track,

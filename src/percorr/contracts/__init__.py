@@ -1,68 +1,137 @@
-"""Preimage perception contracts on arrays: data set D, estimators of ``M^-1``, conformal
-calibration, the risk function ``J``, the corrector ``C_J`` and the runtime module.
+"""Preimage perception contracts fitted on arrays: the data set D, estimators of ``M^-1``,
+split-conformal calibration, conformance metrics and the contract file format.
 
-Independent of the simulator: a contract can be fitted on pairs logged anywhere.
+Independent of the simulator: a contract can be fitted on pairs logged anywhere. What runs
+between perception and controller (the risk ``J``, ``C_J``, the invariant set, the monitor) is
+:mod:`percorr.runtime`.
+
+Names are loaded on first use, so that ``import percorr.contracts.sets`` (what the runtime
+needs) loads neither torch nor pyarrow. The runtime names this package used to hold
+(``RuntimeCorrector``, ``RiskFunction``, ``load_invariant_set``, ...) still resolve here, with a
+:class:`DeprecationWarning` that names their new home.
 """
 
-from percorr.contracts.conformal import (
-    ConformanceReport,
-    box_score,
-    clopper_pearson,
-    conformal_quantile,
-    conformance,
-)
-from percorr.contracts.corrector import Contract, Correction, RuntimeCorrector, correct
-from percorr.contracts.dataset import PairDataset, load_dataset
-from percorr.contracts.estimators import (
-    ESTIMATORS,
-    BNNConfig,
-    BNNEstimator,
-    CQRConfig,
-    CQREstimator,
-    DeepEnsembleConfig,
-    DeepEnsembleEstimator,
-    MCDropoutConfig,
-    MCDropoutEstimator,
-    PPCEstimator,
-    make_estimator,
-)
-from percorr.contracts.exact import BoundedErrorContract
-from percorr.contracts.fitting import (
-    D_SPLIT,
-    ContractSplit,
-    FittedContract,
-    SplitParts,
-    contract_card,
-    fit_on_split,
-    split_dataset,
-)
-from percorr.contracts.grid_invariant import GridInvariantSet, load_invariant_set
-from percorr.contracts.invariant import BoxInvariantSet, InvariantSet
-from percorr.contracts.io import (
-    SHIPPED_CONTRACTS,
-    load_contract,
-    load_contract_card,
-    load_default_contract,
-    save_contract,
-    shipped_contract_path,
-)
-from percorr.contracts.report import ConformanceRow, conformance_rows
-from percorr.contracts.risk import PAPER_RISK_WEIGHTS, VEHICLE_LENGTH, RiskFunction
-from percorr.contracts.sets import SampleSet
-from percorr.contracts.synthetic import make_synthetic_dataset
-from percorr.contracts.transform import DISTANCE_CAP, ContractTransform
+from __future__ import annotations
+
+import importlib
+import warnings
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the names below, for type checkers and IDEs
+    from percorr.contracts.conformal import (
+        ConformanceReport,
+        box_score,
+        clopper_pearson,
+        conformal_quantile,
+        conformance,
+    )
+    from percorr.contracts.dataset import PairDataset, load_dataset
+    from percorr.contracts.estimators import (
+        ESTIMATORS,
+        BNNConfig,
+        BNNEstimator,
+        CQRConfig,
+        CQREstimator,
+        DeepEnsembleConfig,
+        DeepEnsembleEstimator,
+        MCDropoutConfig,
+        MCDropoutEstimator,
+        PPCEstimator,
+        make_estimator,
+    )
+    from percorr.contracts.exact import BoundedErrorContract
+    from percorr.contracts.fitting import (
+        D_SPLIT,
+        ContractSplit,
+        FittedContract,
+        SplitParts,
+        contract_card,
+        fit_on_split,
+        split_dataset,
+    )
+    from percorr.contracts.io import (
+        SHIPPED_CONTRACTS,
+        load_contract,
+        load_contract_card,
+        load_default_contract,
+        save_contract,
+        shipped_contract_path,
+    )
+    from percorr.contracts.report import ConformanceRow, conformance_rows
+    from percorr.contracts.sets import Contract, SampleSet
+    from percorr.contracts.transform import DISTANCE_CAP, ContractTransform
+
+_HOME: dict[str, str] = {
+    **dict.fromkeys(
+        ("ConformanceReport", "box_score", "clopper_pearson", "conformal_quantile", "conformance"),
+        "conformal",
+    ),
+    **dict.fromkeys(("PairDataset", "load_dataset"), "dataset"),
+    **dict.fromkeys(
+        (
+            "ESTIMATORS",
+            "BNNConfig",
+            "BNNEstimator",
+            "CQRConfig",
+            "CQREstimator",
+            "DeepEnsembleConfig",
+            "DeepEnsembleEstimator",
+            "MCDropoutConfig",
+            "MCDropoutEstimator",
+            "PPCEstimator",
+            "make_estimator",
+        ),
+        "estimators",
+    ),
+    "BoundedErrorContract": "exact",
+    **dict.fromkeys(
+        (
+            "D_SPLIT",
+            "ContractSplit",
+            "FittedContract",
+            "SplitParts",
+            "contract_card",
+            "fit_on_split",
+            "split_dataset",
+        ),
+        "fitting",
+    ),
+    **dict.fromkeys(
+        (
+            "SHIPPED_CONTRACTS",
+            "load_contract",
+            "load_contract_card",
+            "load_default_contract",
+            "save_contract",
+            "shipped_contract_path",
+        ),
+        "io",
+    ),
+    **dict.fromkeys(("ConformanceRow", "conformance_rows"), "report"),
+    **dict.fromkeys(("Contract", "SampleSet"), "sets"),
+    **dict.fromkeys(("DISTANCE_CAP", "ContractTransform"), "transform"),
+}
+
+# Names that moved out of this package: old name -> new module.
+_MOVED: dict[str, str] = {
+    **dict.fromkeys(("Correction", "RuntimeCorrector", "correct"), "percorr.runtime.corrector"),
+    **dict.fromkeys(("PAPER_RISK_WEIGHTS", "RiskFunction"), "percorr.runtime.risk"),
+    **dict.fromkeys(
+        ("BoxInvariantSet", "GridInvariantSet", "InvariantSet", "load_invariant_set"),
+        "percorr.runtime.invariant",
+    ),
+    "VEHICLE_LENGTH": "percorr.types",
+    "make_synthetic_dataset": "percorr.studies.synthetic",
+}
 
 __all__ = [
     "DISTANCE_CAP",
     "D_SPLIT",
     "ESTIMATORS",
-    "PAPER_RISK_WEIGHTS",
     "SHIPPED_CONTRACTS",
-    "VEHICLE_LENGTH",
     "BNNConfig",
     "BNNEstimator",
     "BoundedErrorContract",
-    "BoxInvariantSet",
     "CQRConfig",
     "CQREstimator",
     "ConformanceReport",
@@ -70,18 +139,13 @@ __all__ = [
     "Contract",
     "ContractSplit",
     "ContractTransform",
-    "Correction",
     "DeepEnsembleConfig",
     "DeepEnsembleEstimator",
     "FittedContract",
-    "GridInvariantSet",
-    "InvariantSet",
     "MCDropoutConfig",
     "MCDropoutEstimator",
     "PPCEstimator",
     "PairDataset",
-    "RiskFunction",
-    "RuntimeCorrector",
     "SampleSet",
     "SplitParts",
     "box_score",
@@ -90,16 +154,32 @@ __all__ = [
     "conformance",
     "conformance_rows",
     "contract_card",
-    "correct",
     "fit_on_split",
     "load_contract",
     "load_contract_card",
     "load_dataset",
     "load_default_contract",
-    "load_invariant_set",
     "make_estimator",
-    "make_synthetic_dataset",
     "save_contract",
     "shipped_contract_path",
     "split_dataset",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _HOME:
+        value = getattr(importlib.import_module(f"percorr.contracts.{_HOME[name]}"), name)
+    elif name in _MOVED:
+        warnings.warn(
+            f"percorr.contracts.{name} moved to {_MOVED[name]}.{name}; import it from there",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        value = getattr(importlib.import_module(_MOVED[name]), name)
+    else:
+        raise AttributeError(f"module 'percorr.contracts' has no attribute {name!r}")
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(__all__) | set(_MOVED))

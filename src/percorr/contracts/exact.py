@@ -3,7 +3,7 @@
 If ``y_j = h*_j(x) + e_j`` with ``e_j in [err_lower_j, err_upper_j]`` for the observed columns
 ``j``, the preimage of ``y`` restricted to the corresponding state columns is the box
 ``[y_j - err_upper_j, y_j - err_lower_j]``. This is the contract under which Theorem 1 is
-checked (:mod:`percorr.contracts.toy`).
+checked (:mod:`percorr.studies.toy_gap`).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ coverage (the true state inside the box in every column: ``dimension = "all"``) 
 state column (that column alone), each with a Clopper-Pearson interval, and per column the mean
 set width (all sets; opened sides at their opened value), the mean width of the sets not opened
 there, and the share opened (see :mod:`percorr.contracts.transform`). Array-only: writing the
-rows is :func:`percorr.experiments.conformance_report.write_conformance_report`.
+rows is :func:`percorr.experiment.conformance_report.write_conformance_report`.
 
 Example::
 
@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from percorr.contracts.conformal import clopper_pearson, conformance
-from percorr.contracts.corrector import Contract
 from percorr.contracts.dataset import PairDataset
+from percorr.contracts.sets import Contract
 from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError
 

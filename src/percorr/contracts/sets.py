@@ -12,13 +12,14 @@ column is empty.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from percorr.errors import ConfigError
 from percorr.types import BoolArray, FloatArray
 
-__all__ = ["SampleSet"]
+__all__ = ["Contract", "SampleSet"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,3 +99,15 @@ class SampleSet:
         """
         w = np.maximum(self.widths() / self.scale, 1e-300)
         return np.asarray(np.exp(np.mean(np.log(w), axis=-1)))
+
+
+class Contract(Protocol):
+    """Anything that maps observations to preimage sets (every estimator, exact contracts).
+
+    ``predict_set(Y)`` takes ``(B, dy) float64`` observations and returns a :class:`SampleSet`
+    over the state columns ``x_names``.
+    """
+
+    x_names: tuple[str, ...]
+
+    def predict_set(self, Y: FloatArray, *, calibrated: bool = True) -> SampleSet: ...

@@ -66,6 +66,7 @@ from percorr.types import (
     OBS_DIM,
     STEER,
     THROTTLE,
+    VEHICLE_LENGTH,
     Y_D_F,
     Y_D_L,
     Y_THETA,
@@ -201,7 +202,7 @@ class ControllerParams:
 
     wheelbase: float = 2.875  # [m]
     max_steer: float = 1.2217  # [rad] road-wheel angle at |steer| = 1 (70 deg)
-    vehicle_length: float = 4.79  # [m] turns centre-to-centre d_F into a bumper gap
+    vehicle_length: float = VEHICLE_LENGTH  # [m] turns centre-to-centre d_F into a bumper gap
     set_speed: float = 20.0  # [m/s] default cruise speed
     gap_margin: float = 5.0  # [m] spare gap kept beyond the RSS safe distance when following
     stop_margin: float = 1.0  # [m] RSS emergency braking aims to stop this far short

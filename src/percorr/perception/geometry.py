@@ -43,6 +43,7 @@ from percorr.types import (
     LANE_WIDTH,
     NO_LEAD_DISTANCE,
     SENSOR_RANGE,
+    VEHICLE_LENGTH,
     BoolArray,
     FloatArray,
     IntArray,
@@ -76,7 +77,7 @@ class GeometryParams:
     width_tolerance: float = 1.0  # [m] largest accepted |measured width - lane_width|
     robust_scale: float = 2.0  # [px] scale of the Cauchy weights of the robust lane fit
     robust_iterations: int = 3  # [-] reweighting passes of the robust lane fit (0: plain LS)
-    lead_length: float = 4.79  # [m] rear face to centre is half of it
+    lead_length: float = VEHICLE_LENGTH  # [m] rear face to centre is half of it
     core_u: tuple[float, float] = (0.25, 0.75)  # [-] box-width fractions of the depth window
     core_v: tuple[float, float] = (0.30, 0.80)  # [-] box-height fractions of the depth window
     sensor_range: float = SENSOR_RANGE  # [m] farther leads are reported as not seen

@@ -74,7 +74,15 @@ from percorr.sim.render_lead import (
 )
 from percorr.sim.render_textures import BLUR_BLOCK, blur_grid, build_textures
 from percorr.sim.weather import Weather, WeatherBatch
-from percorr.types import LANE_WIDTH, BoolArray, Float32Array, FloatArray, IntArray, UInt8Array
+from percorr.types import (
+    LANE_WIDTH,
+    VEHICLE_LENGTH,
+    BoolArray,
+    Float32Array,
+    FloatArray,
+    IntArray,
+    UInt8Array,
+)
 
 __all__ = [
     "CameraConfig",
@@ -491,7 +499,7 @@ class Renderer:
         self,
         config: CameraConfig = CameraConfig(),
         lane_width: float = LANE_WIDTH,
-        lead_length: float = 4.79,
+        lead_length: float = VEHICLE_LENGTH,
         lead_width: float = 2.0,
         lead_height: float = 1.44,
         *,

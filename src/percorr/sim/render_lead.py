@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from percorr.errors import ConfigError
-from percorr.types import Float32Array, FloatArray, IntArray
+from percorr.types import VEHICLE_LENGTH, Float32Array, FloatArray, IntArray
 
 __all__ = [
     "MAT_BODY",
@@ -33,7 +33,7 @@ MAT_BODY, MAT_TRIM, MAT_GLASS, MAT_TAIL, MAT_PLATE = 0, 1, 2, 3, 4
 class LeadGeometry:
     """Body dimensions of the lead car (defaults: approximately a Tesla Model 3)."""
 
-    length: float = 4.79  # [m]
+    length: float = VEHICLE_LENGTH  # [m]
     width: float = 2.0  # [m] body width without mirrors (approximate)
     height: float = 1.44  # [m]
 

@@ -71,7 +71,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from percorr.errors import ConfigError
-from percorr.types import BRAKE, STEER, THROTTLE, FloatArray, wrap_to_pi
+from percorr.types import BRAKE, DT, STEER, THROTTLE, VEHICLE_LENGTH, FloatArray, wrap_to_pi
 
 __all__ = [
     "DEFAULT_DT",
@@ -84,6 +84,7 @@ __all__ = [
     "VEH_Y",
     "VEH_YAW",
     "VEH_YAW_RATE",
+    "Chassis",
     "VehicleModel",
     "VehicleParams",
     "dynamic_substeps",
@@ -98,7 +99,7 @@ __all__ = [
 ]
 
 GRAVITY: Final = 9.81  # [m/s^2]
-DEFAULT_DT: Final = 0.05  # [s] 20 Hz, CARLA's usual fixed step
+DEFAULT_DT: Final = DT  # [s] 20 Hz, CARLA's usual fixed step (percorr.types.DT)
 
 VEH_X: Final = 0
 VEH_Y: Final = 1
@@ -126,7 +127,7 @@ class VehicleParams:
     """
 
     wheelbase: float = 2.875  # [m] (pub)
-    length: float = 4.79  # [m] bumper to bumper, as used for collision (d_F <= length)
+    length: float = VEHICLE_LENGTH  # [m] bumper to bumper, as used for collision (d_F <= length)
     width: float = 2.0  # [m] body width used for rendering and gaps, mirrors excluded
     # (pub: about 1.85 m body, 2.09 m across the unfolded mirrors)
     height: float = 1.44  # [m] (pub)
@@ -438,3 +439,17 @@ def step(
     if model == "kinematic":
         return step_kinematic(state, controls, params, dt)
     raise ConfigError(f"unknown vehicle model {model!r}; known models: dynamic, kinematic")
+
+
+@dataclass(frozen=True)
+class Chassis:
+    """The world's vehicle model as the runtime's
+    :class:`~percorr.runtime.motion.ChassisModel`: one step of :func:`step` (dynamic model)
+    with ``params`` and ``dt``."""
+
+    params: VehicleParams = MODEL3
+    dt: float = DEFAULT_DT  # [s]
+
+    def step(self, state: FloatArray, controls: FloatArray) -> FloatArray:
+        """``(N, 6)`` chassis states and ``(N, 3)`` controls -> ``(N, 6)`` one step later."""
+        return step(state, controls, self.params, self.dt)

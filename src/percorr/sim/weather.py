@@ -55,7 +55,7 @@ from typing import Final
 import numpy as np
 
 from percorr.errors import ConfigError
-from percorr.types import FloatArray, IntArray
+from percorr.types import WEATHER_SCALE, FloatArray, IntArray
 
 __all__ = [
     "CONTRACT_MARGIN",
@@ -602,11 +602,12 @@ def weather_distance(a: Weather, b: Weather) -> float:
     lo, hi = _GLARE_BAND
     daz = abs((a.sun_azimuth_angle - b.sun_azimuth_angle + 180.0) % 360.0 - 180.0)
     glare = all(lo <= w.sun_altitude_angle <= hi for w in (a, b))
+    scale = WEATHER_SCALE
     terms = (
-        (a.fog_density - b.fog_density) / 100.0,
-        (a.precipitation - b.precipitation) / 100.0,
-        (a.sun_altitude_angle - b.sun_altitude_angle) / 90.0,
-        daz / 180.0 if glare else 0.0,
+        (a.fog_density - b.fog_density) / scale["fog_density"],
+        (a.precipitation - b.precipitation) / scale["precipitation"],
+        (a.sun_altitude_angle - b.sun_altitude_angle) / scale["sun_altitude_angle"],
+        daz / scale["sun_azimuth_angle"] if glare else 0.0,
     )
     return math.sqrt(sum(t * t for t in terms))
 

@@ -30,6 +30,7 @@ from percorr.sim.weather import Weather, WeatherBatch, resolve_weather
 from percorr.types import (
     D_F,
     D_L,
+    DT,
     LANE_WIDTH,
     P_E,
     P_F,
@@ -63,7 +64,6 @@ LANE_DEPARTURE: Final = 3
 TIMEOUT: Final = 4
 OUTCOMES: Final = ("running", "finished", "collision", "lane_departure", "timeout")
 
-DT: Final = 0.05  # [s] world step (20 Hz)
 
 # Stations of the lane-centre samples handed to the renderer, relative to the ego [m]:
 # dense near the car where lines sweep fast across the image, sparse far away.

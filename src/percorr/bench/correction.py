@@ -1,0 +1,114 @@
+"""Benchmark group ``correction``: the corrected loop's cost for a batch of the 54 grid scenes.
+
+Everything here runs on one thread, torch's and BLAS's (:func:`one_thread`).
+``correction_latency_b54_p99_ms`` (and ``_p50``): one correction of 54 observations with the
+paper's ``C_J`` (``predict_set`` of the shipped default contract, ``C_J``, ``h*``);
+``correction_latency_b54_p99_ms_<choice>`` the same for ``value``, ``channelwise`` and
+``robust`` (for ``robust``: the set, the controller on every candidate and the one-step checks).
+``closed_loop_steps_per_s_b54_corrected_paper``: scene-steps per second of world + renderer + h
++ correction + C1-C3 with the paper's corrector (the ``perception`` group's
+``closed_loop_steps_per_s_b54_corrected`` is the same loop timed beside h alone),
+``..._corrected_<choice>`` with :data:`~percorr.experiment.corrector_runs.BEST_CORRECTOR` (behind
+the monitor when ``BEST_MONITOR``); measured in the same run so their ratio means something.
+The observations are h's on the grid scenes' first frames.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from functools import partial
+from typing import cast
+
+import numpy as np
+
+from percorr.bench.sim import median_rate
+from percorr.contracts import load_default_contract
+from percorr.control import make_batch_controller
+from percorr.experiment.corrector_runs import BEST_CORRECTOR, BEST_MONITOR
+from percorr.experiment.grid import scenario_grid
+from percorr.experiment.loops import RobustController, RobustStep, make_corrected_loop
+from percorr.experiment.runner import run_closed_loop
+from percorr.perception import LearnedObserver, load_perception
+from percorr.runtime.corrector import Contract, RuntimeCorrector
+from percorr.runtime.invariant import load_invariant_set
+from percorr.runtime.motion import ChassisTracker
+from percorr.runtime.robust import RobustCorrector
+from percorr.runtime.value import ValueCorrector
+from percorr.sim.vehicle import Chassis
+from percorr.sim.world import World
+from percorr.types import STATE_DIM, V_E, V_F
+from percorr.util.threads import one_thread
+
+
+def _percentiles(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """p50 and p99 [ms] of ``fn`` after 5 warm-up calls."""
+    for _ in range(5):
+        fn()
+    times = np.empty(repeats)
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times[k] = time.perf_counter() - t0
+    return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
+
+
+def measure(contract: Contract, quick: bool) -> dict[str, float]:
+    """The group's figures for ``contract`` (see the module docstring)."""
+    scenarios = scenario_grid()
+    world = World(scenarios)
+    world.reset(0)
+    h = LearnedObserver(load_perception(camera=world.camera))
+    h.reset(world.batch)
+    y, _ = h.observe(world, False)
+    v_e = world.ego_speed
+    ctx = np.zeros((world.batch, STATE_DIM))
+    ctx[:, V_E], ctx[:, V_F] = v_e, v_e
+    inv = load_invariant_set()
+    repeats = 50 if quick else 1000
+    out: dict[str, float] = {}
+    with one_thread():
+        paper = RuntimeCorrector(contract, inv)
+        p50, p99 = _percentiles(lambda: paper.correct(y, ctx), repeats)
+        out["correction_latency_b54_p50_ms"] = round(p50, 3)
+        out["correction_latency_b54_p99_ms"] = round(p99, 3)
+        for vc in (ValueCorrector(contract, inv, "value"), ValueCorrector(contract, inv)):
+            _, p99 = _percentiles(partial(vc.correct, y, ctx), repeats)
+            out[f"correction_latency_b54_p99_ms_{vc.choice}"] = round(p99, 3)
+        tracker = ChassisTracker(Chassis())
+        tracker.reset(v_e)
+        base = make_batch_controller([s.controller for s in scenarios])
+        shared = RobustStep()
+        corrector = RobustCorrector(inv, tracker)
+        robust = RobustController(base, corrector, shared)
+        memory = base.init_memory(world.batch, world.set_speed)
+
+        def robust_step() -> None:
+            shared.candidates = corrector.candidates(contract.predict_set(y), y, v_e, v_e)
+            shared.lead_speed = v_e
+            robust.act(y, v_e, memory, world.dt)
+
+        _, p99 = _percentiles(robust_step, max(repeats // 5, 20))
+        out["correction_latency_b54_p99_ms_robust"] = round(p99, 3)
+        n_steps = 10 if quick else 60
+        best = BEST_CORRECTOR + ("_monitor" if BEST_MONITOR else "")
+        for choice, monitor, key in (
+            ("paper", False, "closed_loop_steps_per_s_b54_corrected_paper"),
+            (BEST_CORRECTOR, BEST_MONITOR, f"closed_loop_steps_per_s_b54_corrected_{best}"),
+        ):
+            loop = make_corrected_loop(
+                choice, contract, perception=h, invariant_set=inv, monitor=monitor
+            )
+            ctrl = loop.make_controller(scenarios)
+
+            def closed(loop_obs: object = loop.observer, ctrl: object = ctrl) -> None:
+                run_closed_loop(world, ctrl, loop_obs, max_steps=n_steps)  # type: ignore[arg-type]
+
+            rate = median_rate(closed, n_steps * world.batch, 2 if quick else 3)
+            out[key] = round(rate, 1)
+    return out
+
+
+def run(quick: bool) -> dict[str, float]:
+    """``measure`` with the shipped default contract."""
+    return measure(cast(Contract, load_default_contract("default")), quick)

@@ -1,0 +1,563 @@
+"""Collect the data set ``D = {(y_i, (x_i, e_i))}`` of a perception contract in the world.
+
+The ego is driven by the perfect observer h* and a safe controller (C1-C3, mixed over the
+scenes), so every episode stays safe, while the learned perception h runs on the rendered frame
+of every step exactly as it runs in the closed loop (:class:`LearnedObserver`, with its lane-hold
+memory over consecutive steps). Each step gives one pair: h's ``y`` and the true state ``x`` of
+the frame, with the environment ``e`` (the weather's fields and the track's numeric id).
+
+Excitation. Driving on h* alone would keep the car on the centre line at cruise speed, and the
+contract would know nothing of the states it is asked about when h drives. Each scene therefore
+draws its own initial offset, heading, gap and speeds, and one of three kinds of traffic:
+
+* ``follow``: the lead starts 12-40 m ahead and brakes hard to a stop (4-8 m/s^2), waits,
+  drives on and brakes again, so that the ego stops close behind it (the controller's spare gap
+  ``gap_margin`` is drawn from 1, 2.5 or 5 m; RSS braking keeps every choice safe);
+* ``approach``: the lead starts 45-95 m ahead, slower than the ego, and brakes once;
+* ``free``: the lead starts 110-260 m ahead, beyond the sensor range, and drives faster than the
+  ego; in half of these scenes it slows down later and comes into view from afar.
+
+On top, a slowly varying lateral bias (Ornstein-Uhlenbeck, :attr:`CollectConfig.bias_std`) is
+added to the ``d_L`` the controller sees, so the car tracks off-centre, and a small
+Ornstein-Uhlenbeck steering disturbance is added to its steering command. Both use only the
+excitation generator; h never sees them. An episode that ends anyway (finish line, or an
+unsafe state) simply stops contributing pairs.
+
+All scenes (``len(weathers) * len(tracks) * replicas``) run in lockstep for
+:attr:`CollectConfig.duration` seconds; the valid steps are then subsampled evenly to the
+requested number of pairs. Example::
+
+    >>> ds = collect_pairs(200, weathers=("CW05",), tracks=("T3",))  # doctest: +SKIP
+    >>> ds.Y.shape, ds.X.shape, ds.e_names[-1]                      # doctest: +SKIP
+    ((200, 3), (200, 7), 'track_id')
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+
+import percorr
+from percorr.contracts.dataset import PairDataset
+from percorr.control import BatchController, make_controller
+from percorr.control.longitudinal import rss_max_speed
+from percorr.errors import ConfigError
+from percorr.experiment.perceived import FilteredObserver
+from percorr.perception.perfect import perfect_observer
+from percorr.rng import make_rng
+from percorr.runtime.lane_filter import FILTERED_Y_COLUMNS
+from percorr.sim.lead import LeadEvent, LeadProfile
+from percorr.sim.scenario import Scenario
+from percorr.sim.track import BUILTIN_TRACKS, resolve_track
+from percorr.sim.weather import CONTRACT_WEATHERS, WEATHER_FIELDS, Weather, resolve_weather
+from percorr.sim.world import COLLISION, DT, LANE_DEPARTURE, RUNNING, World
+from percorr.types import (
+    D_L,
+    SENSOR_RANGE,
+    STATE_NAMES,
+    STEER,
+    V_E,
+    VEHICLE_LENGTH,
+    Y_D_L,
+    FloatArray,
+    IntArray,
+    lead_seen,
+)
+from percorr.util.progress import Progress
+
+__all__ = [
+    "COLLECT_TRACKS",
+    "SCENE_KINDS",
+    "CollectConfig",
+    "Collection",
+    "check_writable",
+    "collect_pairs",
+    "collect_run",
+    "coverage",
+    "error_table",
+    "observation_errors",
+    "plan_scenes",
+    "track_ids",
+    "write_collection",
+]
+
+COLLECT_TRACKS: Final = ("T1", "T2", "T3")
+SCENE_KINDS: Final = ("follow", "approach", "free")
+_KIND_CYCLE: Final = ("follow", "approach", "follow", "free")  # half the scenes follow
+Y_COLUMNS: Final = ("y_theta", "y_d_L", "y_d_F")
+E_COLUMNS: Final = (*WEATHER_FIELDS, "track_id")
+CLOSE_GAP: Final = 15.0  # [m] d_F below which a pair counts as a close gap (coverage)
+_CONTROLLERS: Final = ("C1", "C2", "C3")
+_GAP_MARGINS: Final = (1.0, 2.0, 3.5)  # [m] controller's spare gap in ``follow`` scenes
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """How D is collected: episode length, oversampling and the excitation (SI units)."""
+
+    duration: float = 12.5  # [s] length of every episode
+    oversample: float = 4.0  # >= 1: at least this many run steps per requested pair
+    bias_std: float = 0.8  # [m] stationary std of the lateral bias added to the seen d_L
+    bias_length: float = 25.0  # [m] correlation length of the bias along the road
+    bias_max: float = 1.45  # [m] the bias is clipped to +-bias_max
+    guard: float = 1.5  # [m] true |d_L| beyond which a bias pushing outwards is cut back
+    steer_std: float = 0.015  # [-] stationary std of the steering disturbance (steer units)
+    steer_tau: float = 1.0  # [s] correlation time of the steering disturbance
+    max_offset: float = 1.1  # [m] largest initial |d_L|
+    max_heading: float = 0.16  # [rad] largest initial |theta|
+    min_set_speed: float = 9.0  # [m/s]
+    max_set_speed: float = 20.0  # [m/s]
+
+    def __post_init__(self) -> None:
+        positive = ("duration", "oversample", "bias_length", "steer_tau", "min_set_speed", "guard")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"CollectConfig.{name} must be positive, got {value}")
+        for name in ("bias_std", "bias_max", "steer_std", "max_offset", "max_heading"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"CollectConfig.{name} must be >= 0, got {value}")
+        if self.oversample < 1.0:
+            raise ConfigError(f"CollectConfig.oversample must be >= 1, got {self.oversample}")
+        if not 1.0 <= self.duration <= 600.0:
+            raise ConfigError(f"CollectConfig.duration must be in [1, 600] s, got {self.duration}")
+        if self.max_offset > 1.5 or self.max_heading > 0.5:
+            raise ConfigError("CollectConfig: max_offset <= 1.5 m and max_heading <= 0.5 rad")
+        if not self.min_set_speed <= self.max_set_speed <= 40.0:
+            raise ConfigError("CollectConfig: need min_set_speed <= max_set_speed <= 40 m/s")
+
+
+@dataclass(frozen=True)
+class ScenePlan:
+    """One scene of a collection run: its scenario, controller tag, kind and index labels."""
+
+    scenario: Scenario
+    controller: str  # tag of the BatchController row, e.g. "C2:2.5"
+    kind: str  # one of SCENE_KINDS
+    weather_index: int  # into the run's weather list
+    track_id: int  # numeric id of the track (see track_ids)
+
+
+@dataclass(frozen=True)
+class Collection:
+    """The result of :func:`collect_run`: D plus per-pair labels that fitting does not use.
+
+    ``episode`` (scene index), ``time`` [s] and ``weather_index`` (into ``info["weathers"]``)
+    are ``(n,)`` arrays row-aligned with ``dataset``; ``dataset.info`` holds the metadata.
+    """
+
+    dataset: PairDataset
+    episode: IntArray
+    time: FloatArray
+    weather_index: IntArray
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def errors(self) -> dict[str, dict[str, float]]:
+        """h's errors per weather (see :func:`observation_errors`)."""
+        ds = self.dataset
+        return observation_errors(ds.Y[:, :3], ds.X, self.weather_index, ds.info["weathers"])
+
+
+def track_ids(tracks: Sequence[str]) -> dict[str, int]:
+    """Numeric id per track name: built-ins keep their number (T1 -> 1), others follow from 100."""
+    out: dict[str, int] = {}
+    for i, t in enumerate(tracks):
+        key = t.strip().upper()
+        out[t] = BUILTIN_TRACKS.index(key) + 1 if key in BUILTIN_TRACKS else 100 + i
+    return out
+
+
+def _resolve(weathers: Sequence[str], tracks: Sequence[str]) -> tuple[list[Weather], list[float]]:
+    if not weathers:
+        raise ConfigError("collect needs at least one weather")
+    if not tracks:
+        raise ConfigError("collect needs at least one track")
+    if len(set(weathers)) != len(weathers) or len(set(tracks)) != len(tracks):
+        raise ConfigError("weathers and tracks must not repeat")
+    ws = [resolve_weather(w) for w in weathers]
+    lengths = [resolve_track(t).length for t in tracks]
+    return ws, lengths
+
+
+def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def _safe_speed(v: float, gap: float, v_lead: float, margin: float) -> float:
+    """``v`` capped so that the initial bumper gap keeps the RSS distance plus ``margin``."""
+    cap = float(rss_max_speed(gap - VEHICLE_LENGTH - margin, v_lead))
+    return float(np.clip(min(v, cap), 0.0, 50.0))
+
+
+def _lead_and_gap(
+    kind: str, rng: np.random.Generator, set_speed: float, duration: float
+) -> tuple[LeadProfile, float, float, float, float]:
+    """Lead profile, initial gap [m], lead speed [m/s], ego speed [m/s], gap margin [m]."""
+    events: tuple[LeadEvent, ...]
+    if kind == "follow":
+        cruise = _u(rng, 6.0, 14.0)
+        v_lead = _u(rng, 4.0, cruise)
+        gap = _u(rng, 12.0, 40.0)
+        margin = float(rng.choice(_GAP_MARGINS))
+        t1 = _u(rng, 1.0, 3.5)
+        e1 = LeadEvent(t1, _u(rng, 0.0, 1.0), _u(rng, 4.0, 8.0), _u(rng, 3.0, 6.0))
+        t2 = t1 + cruise / e1.decel + e1.hold + _u(rng, 2.0, 4.0)
+        e2 = LeadEvent(t2, _u(rng, 0.0, 2.0), _u(rng, 3.0, 8.0), _u(rng, 2.0, 4.0))
+        events = (e1, e2) if t2 < duration else (e1,)
+        ego = _u(rng, max(0.0, v_lead - 3.0), v_lead + 2.0)
+    elif kind == "approach":
+        cruise = _u(rng, 4.0, 12.0)
+        v_lead = cruise
+        gap = _u(rng, 45.0, 95.0)
+        margin = 5.0
+        ev = LeadEvent(_u(rng, 3.0, 8.0), _u(rng, 0.0, 3.0), _u(rng, 3.0, 8.0), _u(rng, 1.5, 4.0))
+        events = (ev,)
+        ego = _u(rng, 10.0, 18.0)
+    else:
+        cruise = _u(rng, min(set_speed + 4.0, 29.0), 30.0)
+        v_lead = cruise
+        gap = _u(rng, 110.0, 260.0)
+        margin = 5.0
+        if rng.random() < 0.5:  # slows late and comes into view from afar
+            events = (LeadEvent(_u(rng, 4.0, 9.0), _u(rng, 4.0, 9.0), _u(rng, 2.0, 5.0), 600.0),)
+        else:
+            events = ()
+        ego = _u(rng, 6.0, set_speed)
+    lead = LeadProfile(cruise_speed=cruise, events=events, accel=_u(rng, 1.5, 3.0))
+    return lead, gap, v_lead, _safe_speed(ego, gap, v_lead, margin), margin
+
+
+def plan_scenes(
+    weathers: Sequence[str],
+    tracks: Sequence[str],
+    n_pairs: int,
+    rng: np.random.Generator,
+    config: CollectConfig = CollectConfig(),
+) -> list[ScenePlan]:
+    """The scenes of one run: every weather x track, repeated until the run has at least
+    ``config.oversample * n_pairs`` steps; kinds rotate so each is a third of the scenes."""
+    ws, lengths = _resolve(weathers, tracks)
+    ids = track_ids(tracks)
+    combos = len(ws) * len(tracks)
+    steps = max(round(config.duration / DT), 1)
+    replicas = max(1, math.ceil(config.oversample * n_pairs / (combos * steps)))
+    plans: list[ScenePlan] = []
+    for rep in range(replicas):
+        for wi, w_name in enumerate(weathers):
+            for ti, t_name in enumerate(tracks):
+                k = len(plans)
+                kind = _KIND_CYCLE[(wi * len(tracks) + ti + rep) % len(_KIND_CYCLE)]
+                set_speed = _u(rng, config.min_set_speed, config.max_set_speed)
+                lead, gap, v_lead, ego, margin = _lead_and_gap(
+                    kind, rng, set_speed, config.duration
+                )
+                heading = _u(rng, -config.max_heading, config.max_heading)
+                offset = _u(rng, -config.max_offset, config.max_offset)
+                if offset * heading > 0:  # heading outwards: start nearer the centre
+                    offset *= 0.3
+                room = lengths[ti] - config.duration * max(set_speed, ego) - 10.0
+                start = _u(rng, 0.0, max(room, 0.0))
+                ctrl = _CONTROLLERS[int(rng.integers(len(_CONTROLLERS)))]
+                sc = Scenario(
+                    name=f"collect-{k:04d}-{w_name}-{t_name}-{kind}",
+                    track=t_name,
+                    weather=w_name,
+                    controller=ctrl,
+                    lead=lead,
+                    ego_speed=ego,
+                    lead_speed=v_lead,
+                    gap=gap,
+                    ego_start=start,
+                    ego_offset=offset,
+                    ego_heading=heading,
+                    set_speed=set_speed,
+                    timeout=config.duration,
+                    seed=k,
+                )
+                plans.append(ScenePlan(sc, f"{ctrl}:{margin:g}", kind, wi, ids[t_name]))
+    return plans
+
+
+def _controller(plans: Sequence[ScenePlan]) -> BatchController:
+    tags = tuple(p.controller for p in plans)
+    ctrls = {}
+    for tag in dict.fromkeys(tags):
+        name, margin = tag.split(":")
+        ctrls[tag] = make_controller(name, gap_margin=float(margin))
+    return BatchController(names=tags, controllers=ctrls)
+
+
+def _ou_step(
+    z: FloatArray, std: float, a: FloatArray | float, rng: np.random.Generator
+) -> FloatArray:
+    """One Ornstein-Uhlenbeck step with decay factor ``a = exp(-step / correlation)``."""
+    a_arr = np.asarray(a, dtype=np.float64)
+    noise = rng.standard_normal(z.shape)
+    return np.asarray(a_arr * z + std * np.sqrt(1.0 - a_arr * a_arr) * noise)
+
+
+def _next_bias(
+    bias: FloatArray, x: FloatArray, dt: float, config: CollectConfig, rng: np.random.Generator
+) -> FloatArray:
+    """Advance the lateral bias by the distance driven; cut it back where the car is already
+    more than ``guard`` off-centre on the side the bias pushes it to (bias b drives d_L to -b)."""
+    a = np.exp(-np.maximum(x[:, V_E], 0.0) * dt / config.bias_length)
+    new = _ou_step(bias, config.bias_std, a, rng)
+    outward = -np.sign(new) * x[:, D_L] > config.guard
+    new = np.where(outward, 0.5 * new, new)
+    return np.asarray(np.clip(new, -config.bias_max, config.bias_max))
+
+
+def coverage(X: FloatArray, names: Sequence[str] = STATE_NAMES) -> dict[str, float]:
+    """Coverage of true states ``X (n, 7)``: ranges of d_L [m] and theta [rad], the share of
+    close gaps (d_F < 15 m) and the share with no lead in view (d_F > sensor range)."""
+    i_dl, i_th, i_df = (list(names).index(c) for c in ("d_L", "theta", "d_F"))
+    d_f = X[:, i_df]
+    return {
+        "d_L_min": float(X[:, i_dl].min()),
+        "d_L_max": float(X[:, i_dl].max()),
+        "theta_min": float(X[:, i_th].min()),
+        "theta_max": float(X[:, i_th].max()),
+        "d_F_min": float(d_f.min()),
+        "share_d_F_below_15": float(np.mean(d_f < CLOSE_GAP)),
+        "share_no_lead": float(np.mean(d_f > SENSOR_RANGE)),
+    }
+
+
+def collect_run(
+    n_pairs: int = 5000,
+    weathers: Sequence[str] = CONTRACT_WEATHERS,
+    tracks: Sequence[str] = COLLECT_TRACKS,
+    seed: int = 0,
+    progress: bool = True,
+    config: CollectConfig = CollectConfig(),
+    lane_filter: bool = False,
+) -> Collection:
+    """Run the collection and return D with per-pair labels (see the module docstring).
+
+    With ``lane_filter`` h's outputs pass through the lane filter
+    (:class:`~percorr.experiment.perceived.FilteredObserver`, fed the controls actually
+    applied), and D's observation columns are
+    :data:`~percorr.runtime.lane_filter.FILTERED_Y_COLUMNS`.
+
+    Raises:
+        ConfigError: ``n_pairs <= 0``, an unknown weather or track, or a run that produced
+            fewer valid steps than ``n_pairs``.
+    """
+    from percorr.perception import LearnedObserver, load_perception
+
+    if isinstance(n_pairs, bool) or not isinstance(n_pairs, int | np.integer) or n_pairs <= 0:
+        raise ConfigError(f"the number of pairs must be a positive integer, got {n_pairs!r}")
+    weathers, tracks = tuple(weathers), tuple(tracks)
+    ws, _ = _resolve(weathers, tracks)
+    rng = make_rng(np.random.SeedSequence([int(seed), 0xC011EC7]))
+    plans = plan_scenes(weathers, tracks, int(n_pairs), rng, config)
+    world = World([p.scenario for p in plans])
+    ctrl = _controller(plans)
+    learned = LearnedObserver(load_perception(camera=world.camera))
+    h: LearnedObserver | FilteredObserver = FilteredObserver(learned) if lane_filter else learned
+    b, dt = world.batch, world.dt
+    n_steps = max(round(config.duration / dt), 1)
+
+    world.reset(int(seed))
+    h.reset(b)
+    memory = ctrl.init_memory(b, world.set_speed)
+    bias = np.clip(config.bias_std * rng.standard_normal(b), -config.bias_max, config.bias_max)
+    steer = config.steer_std * rng.standard_normal(b)
+    xs = np.zeros((n_steps, b, len(STATE_NAMES)))
+    ys = np.zeros((n_steps, b, len(FILTERED_Y_COLUMNS) if lane_filter else 3))
+    valid = np.zeros((n_steps, b), dtype=bool)
+    with Progress(n_steps, f"collect {b} scenes", enabled=progress) as bar:
+        for t in range(n_steps):
+            if world.all_done:
+                break
+            valid[t] = world.outcome == RUNNING
+            x = world.x
+            xs[t] = x
+            y_t, _ = h.observe(world, False)  # h on this step's frame, as in the loop
+            ys[t] = h.features if isinstance(h, FilteredObserver) else y_t
+            seen = perfect_observer(x)
+            seen[:, Y_D_L] += bias
+            u, memory = ctrl.act(seen, world.ego_speed, memory, dt)
+            u[:, STEER] = np.clip(u[:, STEER] + steer, -1.0, 1.0)
+            if isinstance(h, FilteredObserver):
+                h.after_control(u, memory, dt)
+            world.step(u)
+            bias = _next_bias(bias, world.x, dt, config, rng)
+            steer = _ou_step(steer, config.steer_std, math.exp(-dt / config.steer_tau), rng)
+            bar.update(t + 1, f"{int(valid[t].sum())} running")
+
+    # Valid steps, scene by scene in time order; then an even subsample.
+    scene_idx, step_idx = np.nonzero(valid.T)
+    total = scene_idx.size
+    if total < n_pairs:
+        raise ConfigError(
+            f"the run gave only {total} valid steps for {n_pairs} pairs; "
+            "ask for fewer pairs or a longer duration"
+        )
+    pick = np.round(np.linspace(0.0, total - 1.0, int(n_pairs))).astype(np.int64)
+    si, ti = scene_idx[pick], step_idx[pick]
+    X = xs[ti, si]
+    Y = ys[ti, si]
+    w_idx = np.array([plans[i].weather_index for i in si], dtype=np.int64)
+    params = np.array([w.params() for w in ws], dtype=np.float64)
+    E = np.column_stack([params[w_idx], [float(plans[i].track_id) for i in si]])
+
+    outcomes = world.outcome
+    unsafe = int(np.sum((outcomes == COLLISION) | (outcomes == LANE_DEPARTURE)))
+    ids = track_ids(tracks)
+    info: dict[str, Any] = {
+        "generator": "percorr collect",
+        "perception": "h + lane filter" if lane_filter else "h",
+        "percorr_version": percorr.__version__,
+        "seed": int(seed),
+        "n_pairs": int(n_pairs),
+        "weathers": [w.name for w in ws],
+        "weather_params": {w.name: dict(zip(WEATHER_FIELDS, w.params(), strict=True)) for w in ws},
+        "tracks": list(tracks),
+        "track_ids": {str(v): k for k, v in ids.items()},
+        "scenes": b,
+        "steps_per_scene": n_steps,
+        "dt": dt,
+        "valid_steps": int(total),
+        "unsafe_episodes": unsafe,
+        "scene_kinds": {k: sum(p.kind == k for p in plans) for k in SCENE_KINDS},
+        "config": asdict(config),
+        "coverage": coverage(X),
+    }
+    y_columns = FILTERED_Y_COLUMNS if lane_filter else Y_COLUMNS
+    units = {
+        **{c: "m" for c in y_columns[3:]},
+        y_columns[0]: "rad",
+        y_columns[1]: "m",
+        "y_d_F": "m",
+        "p_E": "m",
+        "p_F": "m",
+        "v_E": "m/s",
+        "v_F": "m/s",
+        "theta": "rad",
+        "d_L": "m",
+        "d_F": "m",
+        "sun_azimuth_angle": "deg",
+        "sun_altitude_angle": "deg",
+        "fog_distance": "m",
+        "track_id": "id (see info.track_ids)",
+    }
+    ds = PairDataset(Y, X, E, y_columns, STATE_NAMES, E_COLUMNS, units, info)
+    return Collection(
+        dataset=ds,
+        episode=si.astype(np.int64),
+        time=ti.astype(np.float64) * dt,
+        weather_index=w_idx,
+        stats={"unsafe_episodes": unsafe, "valid_steps": int(total), "scenes": b},
+    )
+
+
+def collect_pairs(
+    n_pairs: int = 5000,
+    weathers: Sequence[str] = CONTRACT_WEATHERS,
+    tracks: Sequence[str] = COLLECT_TRACKS,
+    seed: int = 0,
+    progress: bool = True,
+    config: CollectConfig = CollectConfig(),
+    lane_filter: bool = False,
+) -> PairDataset:
+    """D alone (see :func:`collect_run`): ``Y (n, 3)``, ``X (n, 7)``, ``E (n, 15)`` and ``info``."""
+    return collect_run(n_pairs, weathers, tracks, seed, progress, config, lane_filter).dataset
+
+
+def check_writable(path: str | Path) -> Path:
+    """``path`` as a Path if a file can be written there; :class:`ConfigError` otherwise."""
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"--out {p} is a directory; give a file name such as D.parquet")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"cannot write {p}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(f"cannot write {p}: folder {parent} is not writable")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(f"cannot write {p}: the file is not writable")
+    return p
+
+
+def write_collection(collection: Collection, path: str | Path) -> Path:
+    """Write D in the data set schema, with the columns ``episode``, ``time`` and
+    ``weather_index`` beside it (ignored by fitting). Written to a temporary file first and
+    then renamed, so a reader never sees half a file."""
+    p = check_writable(path)
+    extra = {
+        "episode": collection.episode,
+        "time": collection.time,
+        "weather_index": collection.weather_index,
+    }
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    os.close(fd)
+    try:
+        collection.dataset.to_parquet(tmp, extra=extra)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes the file private; use the usual mode
+        os.replace(tmp, p)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return p
+
+
+def observation_errors(
+    Y: FloatArray, X: FloatArray, groups: IntArray, names: Sequence[str]
+) -> dict[str, dict[str, float]]:
+    """h's error against h*(x) per group (weather): ``Y (n, 3)`` h's observations, ``X (n, 7)``
+    true states, ``groups (n,)`` indices into ``names``.
+
+    Per name: ``n``; ``mae_theta`` [rad] and ``mae_d_L`` [m] over all pairs; ``mae_d_F`` [m]
+    over the pairs where both h and h* see a lead (NaN if none); ``missed`` the share of pairs
+    with a lead in view that h did not see; ``ghost`` the share of pairs without a lead in view
+    where h reported one.
+    """
+    y_star = perfect_observer(X)
+    out: dict[str, dict[str, float]] = {}
+    for gi, name in enumerate(names):
+        rows = groups == gi
+        if not rows.any():
+            continue
+        y, ys = Y[rows], y_star[rows]
+        err = np.abs(y - ys)
+        h_sees, in_view = lead_seen(y), lead_seen(ys)
+        both = h_sees & in_view
+        out[name] = {
+            "n": float(rows.sum()),
+            "mae_theta": float(err[:, 0].mean()),
+            "mae_d_L": float(err[:, 1].mean()),
+            "mae_d_F": float(err[both, 2].mean()) if both.any() else float("nan"),
+            "missed": float(np.mean(~h_sees[in_view])) if in_view.any() else float("nan"),
+            "ghost": float(np.mean(h_sees[~in_view])) if (~in_view).any() else float("nan"),
+        }
+    return out
+
+
+def error_table(errors: dict[str, dict[str, float]]) -> str:
+    """The per-weather errors of :func:`observation_errors` as a plain-text table."""
+    head = f"{'weather':10s} {'n':>5s} {'|dtheta|':>9s} {'|d_L|':>7s} {'|d_F|':>7s} "
+    head += f"{'missed':>7s} {'ghost':>6s}"
+    lines = [head]
+
+    def pct(v: float, width: int) -> str:
+        return f"{'-':>{width}s}" if math.isnan(v) else f"{v:{width}.1%}"
+
+    for name, e in errors.items():
+        d_f = f"{'-':>7s}" if math.isnan(e["mae_d_F"]) else f"{e['mae_d_F']:7.2f}"
+        lines.append(
+            f"{name:10s} {int(e['n']):5d} {e['mae_theta']:9.3f} {e['mae_d_L']:7.2f} "
+            f"{d_f} {pct(e['missed'], 7)} {pct(e['ghost'], 6)}"
+        )
+    return "\n".join(lines)

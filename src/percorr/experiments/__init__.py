@@ -1,1 +1,0 @@
-"""Experiments: scenario grid, batched runner, metrics, tables, figures, benchmarks."""

@@ -1,0 +1,2 @@
+"""Gymnasium wrappers that put percorr's runtime between an environment's perception output and
+the agent."""
