@@ -1,6 +1,7 @@
 """A Gymnasium environment around one scenario of the world.
 
-Observation: ``{"image": (H, W, 3) uint8 camera frame, "speed": (1,) float32 ego speed [m/s]}``.
+Observation: ``{"image": (H, W, 3) uint8 camera frame, "depth": (H, W) float32 planar depth [m]
+(CARLA's depth camera, decoded), "speed": (1,) float32 ego speed [m/s]}``.
 Action: ``(3,) float32`` throttle [0, 1], brake [0, 1], steer [-1, 1] (CARLA ranges; negative steer
 turns left). Reward: metres of progress along the lane per step, minus 100 on a safety violation.
 ``terminated`` on the finish line or an unsafe state, ``truncated`` on the scenario's timeout.
@@ -56,6 +57,9 @@ class AccEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.observation_space = spaces.Dict(  # type: ignore[assignment]
             {
                 "image": spaces.Box(0, 255, shape=(cfg.height, cfg.width, 3), dtype=np.uint8),
+                "depth": spaces.Box(
+                    0.0, cfg.max_depth, shape=(cfg.height, cfg.width), dtype=np.float32
+                ),
                 "speed": spaces.Box(0.0, 100.0, shape=(1,), dtype=np.float32),
             }
         )
@@ -75,6 +79,7 @@ class AccEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         x = self.world.x
         obs = {
             "image": frame.rgb[0].copy(),
+            "depth": np.minimum(frame.depth[0], np.float32(self.world.camera.max_depth)),
             "speed": np.clip(x[0:1, 2], 0.0, 100.0).astype(np.float32),
         }
         info = {

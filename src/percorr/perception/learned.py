@@ -189,7 +189,14 @@ class LearnedObserver:
                 "the world's camera differs from the one the perception was built for"
             )
         frame = world.render()
-        out = self.perception.perceive(frame.rgb, frame.depth)
+        y = self.observe_images(frame.rgb, frame.depth)
+        return y, frame if need_frame else None
+
+    def observe_images(self, rgb: np.ndarray, depth: np.ndarray) -> FloatArray:
+        """``y (B, 3)`` for one step's camera images ``rgb (B, H, W, 3) uint8`` and ``depth
+        (B, H, W) float32`` [m], holding the last lane estimate of a scene whose boundaries are
+        both lost (what :meth:`observe` does with the world's rendered frame)."""
+        out = self.perception.perceive(rgb, depth)
         y = out.y.copy()
         if self._held.shape[0] != y.shape[0]:
             self.reset(y.shape[0])
@@ -199,7 +206,7 @@ class LearnedObserver:
         y[~ok, Y_THETA] = self._held[~ok, 0]
         y[~ok, Y_D_L] = self._held[~ok, 1]
         self.last_result = out
-        return y, frame if need_frame else None
+        return y
 
     @property
     def last_boxes(self) -> FloatArray:
