@@ -9,6 +9,7 @@ import pytest
 from PIL import Image
 
 from percorr.cli._app import run_app
+from percorr.experiment.evaluate import read_results_csv
 
 
 @pytest.mark.parametrize(
@@ -26,7 +27,12 @@ from percorr.cli._app import run_app
         (["evaluate", "--observer", "corrected", "--contract", "nosuch"], "unknown shipped"),
         (["evaluate", "--observer", "corrected", "--contract", "missing.pt"], "not found"),
         (["episode", "--controller", "C7"], "unknown controller"),
-        (["episode", "--contract", "default"], "applies only to the corrected"),
+        (["episode", "--contract", "default"], "--contract applies only to --observer corrected"),
+        (["evaluate", "--observer", "corrected", "--corrector", "vlaue"], "unknown corrector"),
+        (["evaluate", "--corrector", "value"], "--corrector applies only to --observer corrected"),
+        (["evaluate", "--observer", "learned", "--monitor"], "--monitor applies only"),
+        (["episode", "--observer", "corrected", "--corrector", "best"], "unknown corrector"),
+        (["episode", "--corrector", "robust", "--monitor"], "apply only to --observer corrected"),
         (["episode", "--observer", "corrected", "--contract", "nosuch"], "unknown shipped"),
         (["bench", "--only", "nothing"], "unknown benchmark group"),
         (["reproduce", "--jobs", "0"], "--jobs"),
@@ -125,3 +131,63 @@ def test_evaluate_custom_scenario_file(tmp_path: Path, capsys: pytest.CaptureFix
     assert row["violation"] == "none" and row["safe"] == "True"
     assert 4.79 < float(row["min_gap"]) < 30.0  # it really had to brake for a stopped lead
     assert "safe and finished: 1/1" in capsys.readouterr().out
+
+
+SHORT_RUNS = """
+[[scenario]]
+name = "curve-fog"
+track = "T1"
+weather = "W3"
+controller = "C1"
+timeout = 3.0
+
+[[scenario]]
+name = "straight-rain"
+track = "T3"
+weather = "W2"
+controller = "C3"
+timeout = 3.0
+"""
+
+
+def test_evaluate_with_another_corrector_gives_what_evaluate_correctors_gives(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The robust corrector behind the monitor (its own controller and fallback mode), on two
+    scenarios of 3 s: the same rows as run_corrector, in evaluate/<label> by default."""
+    from percorr.experiment.corrector_runs import run_corrector
+    from percorr.sim.scenario import load_scenarios_toml
+
+    spec = tmp_path / "short.toml"
+    spec.write_text(SHORT_RUNS)
+    monkeypatch.chdir(tmp_path)
+    argv = ["evaluate", "--observer", "corrected", "--corrector", "robust", "--monitor"]
+    assert run_app([*argv, "--scenario-file", str(spec)]) == 0
+    got = read_results_csv(tmp_path / "results/evaluate/corrected-robust-monitor/results.csv")
+    _, path = run_corrector(
+        "robust",
+        tmp_path / "reference",
+        monitor=True,
+        scenarios=load_scenarios_toml(spec),
+        progress=False,
+    )
+    assert got == read_results_csv(path)
+    assert {r["observer"] for r in got} == {"corrected-robust-monitor"}
+    assert all(r["fallback_rate"] != "nan" for r in got)
+
+
+def test_episode_with_another_corrector_names_its_files_by_the_label(tmp_path: Path) -> None:
+    # h leaves the lane within seconds in W1, so this run is short.
+    argv = ["episode", "--weather", "W1", "--observer", "corrected", "--corrector", "robust"]
+    assert run_app([*argv, "--monitor", "--out", str(tmp_path), "--every", "10"]) == 0
+    gif = Image.open(tmp_path / "T1-W1-C1-corrected-robust-monitor.gif")
+    assert gif.n_frames >= 2  # one frame every 10 steps until h leaves the lane
+    assert gif.size[0] > 2 * gif.size[1]  # the set's inset beside the 2:1 camera frame
+    assert (tmp_path / "T1-W1-C1-corrected-robust-monitor-topdown.png").exists()
+
+
+def test_the_cli_knows_every_corrector_of_the_corrected_loop() -> None:
+    from percorr.experiment.loops import CORRECTORS
+    from percorr.experiment.observers import CORRECTOR_CHOICES
+
+    assert CORRECTOR_CHOICES == CORRECTORS

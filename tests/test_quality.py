@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tomllib
@@ -15,12 +16,12 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_ruff_lint() -> None:
-    res = _run(sys.executable, "-m", "ruff", "check", "src", "tests")
+    res = _run(sys.executable, "-m", "ruff", "check", "src", "tests", "examples")
     assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_ruff_format() -> None:
-    res = _run(sys.executable, "-m", "ruff", "format", "--check", "src", "tests")
+    res = _run(sys.executable, "-m", "ruff", "format", "--check", "src", "tests", "examples")
     assert res.returncode == 0, res.stdout + res.stderr
 
 
@@ -74,3 +75,17 @@ def test_contracts_load_lazily_and_old_names_warn() -> None:
     res = _run(sys.executable, "-c", code)
     assert res.returncode == 0, res.stderr
     assert "percorr.runtime.corrector" in res.stdout, res.stdout
+
+
+def test_docs_build_strict(tmp_path: Path) -> None:
+    """The documentation site (mkdocs.yml, docs/) builds with ``--strict``: every link, anchor
+    and API name on its pages resolves, and no docstring the API pages render is malformed."""
+    res = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
+    assert res.returncode == 0, res.stdout + res.stderr

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -179,3 +180,23 @@ def test_safety_table_keeps_tracks_apart_whose_files_share_a_name(tmp_path: Path
     assert [c for _, c in _columns(header)] == ["weather", "ctrl", paths[0], paths[1]]
     assert [c for _, c in _columns(first)] == ["W6", "C1", "ok", "ok"]
     assert footer == "safe and finished: 2/2"
+
+
+def test_evaluate_batch_takes_the_observers_own_controllers() -> None:
+    """The scenarios' own controllers by default; a corrected loop passes its own factory."""
+    from percorr.experiment.evaluate import evaluate_batch
+    from percorr.experiment.observers import make_loop, scenario_controllers
+
+    scenarios = [s.with_(timeout=2.0) for s in select_scenarios(["T1-W6-C1", "T2-W6-C3"])]
+    built: list[list[str]] = []
+
+    def factory(scs: Sequence[Scenario]) -> object:
+        built.append([s.name for s in scs])
+        return scenario_controllers(scs)
+
+    default = evaluate_batch(scenarios, PerfectObs(), progress=False)
+    given = evaluate_batch(scenarios, PerfectObs(), progress=False, make_controller=factory)
+    assert repr(given) == repr(default)  # NaN set columns: compare the text
+    assert built == [["T1-W6-C1", "T2-W6-C3"]]
+    loop = make_loop("perfect")
+    assert loop.label == "perfect" and loop.make_controller is scenario_controllers

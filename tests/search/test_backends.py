@@ -161,6 +161,41 @@ def test_observer_specs(tmp_path: Path) -> None:
         make_backend("slurm")
 
 
+def test_corrector_choices_keep_the_default_identity() -> None:
+    """Checkpoints of existing runs still resume: the default spec hashes as it always did."""
+    default = ObserverSpec.create("corrected")
+    assert default == ObserverSpec.create("corrected", None, "paper", False)
+    assert default.identity() == {"observer": "corrected", "contract": None, "factory": None}
+    value = ObserverSpec.create("corrected", corrector="value")
+    monitored = ObserverSpec.create("corrected", monitor=True)
+    assert value.identity() == {**default.identity(), "corrector": "value", "monitor": False}
+    job = BatchJob.of(0, _grid(3.0)[:2])
+    keys = {job.key(s, 0) for s in (default, value, monitored)}
+    assert len(keys) == 3
+    with pytest.raises(ConfigError, match="unknown corrector"):
+        ObserverSpec.create("corrected", corrector="best")
+    with pytest.raises(ConfigError, match="only to the corrected"):
+        ObserverSpec.create("learned", monitor=True)
+    with pytest.raises(ConfigError, match="factory"):
+        ObserverSpec("x", factory=PERFECT.build, corrector="robust")
+
+
+def test_a_sweep_with_another_corrector_runs_its_own_loop() -> None:
+    """A one-batch sweep of the value corrector behind the monitor is the plain evaluation of
+    the same loop (its fallback controller included), labelled as evaluate-correctors does."""
+    from percorr.experiment.observers import make_loop
+
+    scenarios = [s.with_(timeout=3.0) for s in scenario_grid()[12:14]]
+    spec = ObserverSpec.create("corrected", corrector="value", monitor=True)
+    (res,) = run_sweep(split_batches(scenarios), spec, 0, LocalBackend())
+    loop = make_loop("corrected", None, "value", True)
+    plain = evaluate_batch(
+        scenarios, loop.observer, seed=0, progress=False, make_controller=loop.make_controller
+    )
+    assert json.dumps([r.__dict__ for r in res.rows]) == json.dumps([r.__dict__ for r in plain])
+    assert {r.observer for r in res.rows} == {"corrected-value-monitor"}
+
+
 def test_evaluate_cli_sweeps_batches_and_resumes(tmp_path: Path) -> None:
     names = "T1-W3-C1,T2-W6-C2,T3-W1-C3,T1-W6-C2,T2-W2-C1"
     assert run_app(["evaluate", "--scenarios", names, "--out", str(tmp_path / "plain")]) == 0

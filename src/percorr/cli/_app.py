@@ -1,13 +1,31 @@
-"""The typer application object and the one place where user errors become exit code 2."""
+"""The typer application object, the help panels, and the one place where user errors become
+exit code 2."""
 
 from __future__ import annotations
 
+import inspect
+import re
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import typer
+from typer.core import HAS_RICH
+from typer.models import ParameterInfo
 
 from percorr.errors import PercorrError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+# The panels of ``percorr --help``, by workflow, in this order (typer shows the panels in the
+# order of their first command and the commands in the order they are registered: see the
+# imports in percorr/cli/__init__.py).
+RUN = "Run and reproduce"
+DATA = "Data and contracts"
+GUARANTEES = "Correctors and guarantees"
+SEARCH = "Search and scale"
+UTILITIES = "Utilities"
+PANELS = (RUN, DATA, GUARANTEES, SEARCH, UTILITIES)
 
 
 def _click_class(name: str) -> type[Exception]:
@@ -34,6 +52,43 @@ app = typer.Typer(
 @app.callback()
 def _root() -> None:
     """Runtime correction of learning-based perception with preimage perception contracts."""
+
+
+_PLAIN: set[int] = set()  # the options whose help plain_help has rewritten (they stay alive)
+_RICH_TAG = re.compile(r"(\\*)(\[[a-z#/@][^[]*?])")
+
+
+def plain_help(text: str) -> str:
+    """Help text shown as written: paragraphs (split at blank lines) joined into single lines so
+    that the terminal wraps them, and square brackets (units such as [s], [[scenario]]) escaped
+    from rich markup."""
+    paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(text).split("\n\n")]
+    joined = "\n\n".join(p for p in paragraphs if p)
+    if not HAS_RICH:  # typer then prints click's plain help, which reads no markup
+        return joined
+    return _RICH_TAG.sub(lambda m: f"{m.group(1)}{m.group(1)}\\{m.group(2)}", joined)
+
+
+def command(name: str | None = None, *, panel: str) -> Callable[[F], F]:
+    """Register a function as a command in the help panel ``panel`` (one of :data:`PANELS`).
+
+    The docstring's first paragraph is the one-line summary in ``percorr --help``; the docstring
+    and every option's help are shown as plain text (:func:`plain_help`).
+    """
+    if panel not in PANELS:
+        raise ValueError(f"unknown help panel {panel!r}; known: {', '.join(PANELS)}")
+
+    def register(fn: F) -> F:
+        for param in inspect.signature(fn).parameters.values():
+            info = param.default
+            if isinstance(info, ParameterInfo) and info.help and id(info) not in _PLAIN:
+                info.help = plain_help(info.help)
+                _PLAIN.add(id(info))  # once: escaping twice would show the escapes
+        doc = plain_help(fn.__doc__ or "")
+        registered: F = app.command(name, help=doc, rich_help_panel=panel)(fn)
+        return registered
+
+    return register
 
 
 def fail(message: str) -> None:
@@ -77,6 +132,50 @@ def contract_option() -> Any:
         help="Corrected observer: a contract file (.pt) or a shipped name "
         "(default, paper_bnn). Default: the shipped default contract.",
     )
+
+
+def corrector_option() -> Any:
+    """The ``--corrector`` option of the commands that can run the corrected observer."""
+    return typer.Option(
+        "paper",
+        help="Corrector of the corrected observer: paper (C_J with the paper's J), value, "
+        "channelwise or robust (see evaluate-correctors).",
+    )
+
+
+def monitor_option() -> Any:
+    """The ``--monitor/--no-monitor`` option of the commands that can run the corrected
+    observer."""
+    return typer.Option(
+        False,
+        "--monitor/--no-monitor",
+        help="Corrected observer: pass its sets through the conformance monitor (slower, "
+        "with a wider gap, while it fires).",
+    )
+
+
+def check_corrected_options(observer: str, contract: str, corrector: str, monitor: bool) -> None:
+    """One-line errors for ``--contract``, ``--corrector`` or ``--monitor`` given without
+    ``--observer corrected``, and for an unknown corrector."""
+    from percorr.experiment.observers import CORRECTOR_CHOICES, OBSERVERS
+
+    if observer not in OBSERVERS:
+        fail(f"unknown observer {observer!r}; known: {', '.join(OBSERVERS)}")
+    if corrector not in CORRECTOR_CHOICES:
+        fail(f"unknown corrector {corrector!r}; known: {', '.join(CORRECTOR_CHOICES)}")
+    if observer != "corrected":
+        given = [
+            flag
+            for flag, on in (
+                ("--contract", bool(contract)),
+                ("--corrector", corrector != "paper"),
+                ("--monitor", monitor),
+            )
+            if on
+        ]
+        if given:
+            verb = "applies" if len(given) == 1 else "apply"
+            fail(f"{' and '.join(given)} {verb} only to --observer corrected")
 
 
 def parse_names(text: str) -> list[str]:

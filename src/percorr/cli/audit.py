@@ -7,18 +7,21 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import GUARANTEES, command, fail, parse_names
 
 
-@app.command("audit-risk")
+@command("audit-risk", panel=GUARANTEES)
 def audit_risk(
     pairs: int = typer.Option(20_000, help="State pairs per kind (global, set, edge)."),
     seed: int = typer.Option(0, help="Seed of the pairs and disturbances."),
     controllers: str = typer.Option("C1,C2,C3", help="Comma-separated controllers."),
     out: Path = typer.Option(Path("results/audit"), help="Output folder (audit.csv, audit.md)."),
 ) -> None:
-    """Definition 2 audited on R: pairs of states, the action for the one the corrector picks,
-    and how often the other state leaves R (paper's J, value, channelwise, robust)."""
+    """Audit Definition 2 on R for each corrector.
+
+    Pairs of states, the action for the one the corrector picks, and how often the other state
+    leaves R, for the paper's J, value, channelwise and robust.
+    """
     from percorr.experiment.corrector_runs import write_csv
     from percorr.runtime.invariant import load_invariant_set
     from percorr.studies.audit import AUDIT_COLUMNS, audit_risk, audit_table
@@ -38,7 +41,7 @@ def audit_risk(
     typer.echo(f"wrote {out / 'audit.md'} and {out / 'audit.csv'}")
 
 
-@app.command("theorem1-lane")
+@command("theorem1-lane", panel=GUARANTEES)
 def theorem1_lane(
     runs: int = typer.Option(1050, help="Closed-loop runs (adversary kinds cycle over them)."),
     steps: int = typer.Option(300, help="Steps per run (0.1 s each)."),
@@ -47,8 +50,11 @@ def theorem1_lane(
         Path("benchmarks/ppc_theorem1_lane"), help="Output stem (.md and .csv are written)."
     ),
 ) -> None:
-    """Theorem 1 on lane keeping with car following and an exact contract: h alone, the
-    paper's J, value, channelwise and robust side by side, under seven adversary families."""
+    """Check Theorem 1 on lane keeping, per corrector.
+
+    Lane keeping with car following and an exact contract: h alone, the paper's J, value,
+    channelwise and robust side by side, under seven adversary families.
+    """
     from percorr.studies.theorem1_lane import lane_check, write_lane_check
 
     if runs < 7 or steps < 1:
@@ -59,7 +65,7 @@ def theorem1_lane(
     typer.echo(f"wrote {md} and {csv_path}")
 
 
-@app.command("evaluate-correctors")
+@command("evaluate-correctors", panel=GUARANTEES)
 def evaluate_correctors(
     correctors: str = typer.Option(
         "paper,value,channelwise,robust", help="Comma-separated: paper, value, channelwise, robust."
@@ -72,9 +78,13 @@ def evaluate_correctors(
     out: Path = typer.Option(Path("results"), help="Output folder (evaluate/, tables/)."),
     seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
 ) -> None:
-    """Run the grid with each corrector (h* and h too, if their results are missing) and write
-    tables/correctors.{md,csv}: recovered, regressions, time increases, fallback and monitor
-    rates side by side."""
+    """Run the grid with each corrector and compare them.
+
+    Runs h* and h too if their results are missing, and writes OUT/evaluate/<label>/ per
+    corrector and OUT/tables/correctors.{md,csv}: recovered, regressions, time increases, fallback
+    and monitor rates side by side. One corrector alone: percorr evaluate --observer corrected
+    --corrector NAME [--monitor].
+    """
     from percorr.experiment.corrector_runs import (
         CORRECTORS,
         corrector_comparison,

@@ -6,16 +6,20 @@ import json
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import UTILITIES, command, fail, parse_names
 
 
-@app.command()
+@command(panel=UTILITIES)
 def bench(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object and nothing else."),
     only: str = typer.Option("", help="Comma-separated benchmark groups to run (default: all)."),
     quick: bool = typer.Option(False, help="Fewer repetitions (for smoke tests)."),
 ) -> None:
-    """Measure throughput and latency of the world, renderer, perception and corrector."""
+    """Measure the throughput and latency of every stage.
+
+    The world, the renderer, perception and the corrector. Prints one line per figure (or one JSON
+    object with --json) with the machine's details.
+    """
     from percorr import bench as bench_mod
 
     groups = parse_names(only) or list(bench_mod.GROUPS)

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import DATA, command, fail, parse_names
 
 
-@app.command()
+@command(panel=DATA)
 def collect(
     out: Path = typer.Option(..., help="Parquet file to write (e.g. D.parquet)."),
     pairs: int = typer.Option(5000, help="Number of (y, (x, e)) pairs to keep."),
@@ -28,7 +28,11 @@ def collect(
         "yf_theta, yf_d_L, y_d_F, yf_sd_d_L, yf_noise_d_L.",
     ),
 ) -> None:
-    """Drive with h* and a safe controller while h runs on every frame; write D as Parquet."""
+    """Collect the data set D of a contract (Parquet).
+
+    Drives with h* and a safe controller while h runs on every frame, and keeps pairs of h's
+    output y and the true state and environment (x, e).
+    """
     from percorr.experiment.collect import (
         CollectConfig,
         check_writable,

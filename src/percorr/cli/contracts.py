@@ -1,4 +1,5 @@
-"""``percorr fit-ppc``, ``percorr conformance`` and ``percorr compare-ppc``."""
+"""``percorr fit-ppc``, ``percorr conformance``, ``percorr conformance-report`` and
+``percorr compare-ppc``: fit perception contracts, and measure and compare them."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import DATA, command, fail, parse_names
 from percorr.util.files import write_json
 
 
@@ -21,7 +22,7 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-@app.command("fit-ppc")
+@command("fit-ppc", panel=DATA)
 def fit_ppc(
     data: Path = typer.Argument(..., help="Data set D (Parquet, percorr.dataset schema)."),
     out: Path = typer.Option(..., "--out", help="Contract file to write."),
@@ -48,12 +49,13 @@ def fit_ppc(
     epochs: int = typer.Option(0, help="Override the preset's number of epochs (0 = keep)."),
     seed: int = typer.Option(0, help="Seed for the split, the weights and the sample banks."),
 ) -> None:
-    """Fit a preimage perception contract on D, calibrate it, and save it.
+    """Fit and calibrate a preimage perception contract on D.
 
-    The shipped default contract is rebuilt from `percorr collect` output (in the repository
-    root) with: percorr fit-ppc D.parquet --method bnn --preset default --state theta,d_L,d_F
-    --split default --seed 0 --confidence-level 0.9 --out src/percorr/data/contracts/default.pt
-    --card src/percorr/data/contracts/default.json (the command is also in the card).
+    Saves the contract (.pt) and, with --card, its JSON card. The shipped default contract is
+    rebuilt from the output of percorr collect (in the repository root) with: percorr fit-ppc
+    D.parquet --method bnn --preset default --state theta,d_L,d_F --split default --seed 0
+    --confidence-level 0.9 --out src/percorr/data/contracts/default.pt --card
+    src/percorr/data/contracts/default.json (the command is also in the card).
     """
     from percorr.contracts import load_dataset, make_estimator, save_contract
     from percorr.rng import make_rng
@@ -193,14 +195,18 @@ def _split_text(spec: object) -> str:
     return f"test={d['test']:g},cal={d['cal']:g},val={d['val']:g}"
 
 
-@app.command("conformance")
+@command("conformance", panel=DATA)
 def conformance_cmd(
     contract: Path = typer.Argument(..., help="Contract file from fit-ppc."),
     data: Path = typer.Argument(..., help="Held-out data set (Parquet)."),
     raw: bool = typer.Option(False, "--raw", help="Use the uncalibrated hull."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
-    """Coverage of the true state by the contract's sets (Clopper-Pearson 95%) and set size."""
+    """Coverage and size of a contract's sets on a data set.
+
+    Coverage with its Clopper-Pearson 95% interval, overall and per state column, and the mean
+    set size and widths.
+    """
     from percorr.contracts import conformance, load_contract, load_dataset
 
     est = load_contract(contract)
@@ -240,67 +246,13 @@ def conformance_cmd(
         typer.echo(f"  {name:12s} coverage {cov:.3f}  mean width {w:.4g}")
 
 
-@app.command("compare-ppc")
-def compare_ppc(
-    out_dir: Path = typer.Option(Path("benchmarks"), help="Where to write the tables."),
-    data: Path | None = typer.Option(
-        None,
-        "--data",
-        help="Compare on this data set D instead (ppc_acc_comparison.{csv,md}: the documented "
-        "split, held-out test part of D only) and print the shipped-default choice.",
-    ),
-    n: int = typer.Option(5000, help="Synthetic pairs."),
-    seed: int = typer.Option(0),
-    confidence_level: float = typer.Option(0.9),
-    quick: bool = typer.Option(False, help="Tiny budgets (a smoke test, not results)."),
-    torchbnn: bool = typer.Option(True, help="Train the torchbnn peer side by side."),
-    save_contracts: Path | None = typer.Option(
-        None, help="Also save every fitted contract into this folder."
-    ),
-) -> None:
-    """Compare every estimator, calibrated and not (synthetic data + Theorem 1, or D)."""
-    if data is not None:
-        from percorr.studies.ppc_acc import run_acc_comparison
-
-        _, choice = run_acc_comparison(
-            data,
-            out_dir,
-            seed=seed,
-            confidence_level=confidence_level,
-            overrides={"epochs": 3} if quick else None,
-            contracts_dir=save_contracts,
-            log=lambda m: typer.echo(m, err=True),
-        )
-        typer.echo((out_dir / "ppc_acc_comparison.md").read_text(encoding="utf-8"))
-        typer.echo(f"shipped default by the rule: {choice['method']} ({choice['preset']})")
-        return
-    from percorr.studies.ppc_compare import run_comparison
-
-    if n < 100:
-        fail(f"--n must be at least 100, got {n}")
-    run_comparison(
-        out_dir,
-        n=n,
-        seed=seed,
-        confidence_level=confidence_level,
-        quick=quick,
-        torchbnn=torchbnn,
-        contracts_dir=save_contracts,
-        log=lambda m: typer.echo(m, err=True),
-    )
-    for stem in ("ppc_comparison", "ppc_torchbnn", "ppc_theorem1"):
-        md = out_dir / f"{stem}.md"
-        if md.exists():
-            typer.echo(md.read_text(encoding="utf-8"))
-
-
 def _dataset_label(path: Path) -> str:
     """``test_W3.parquet`` -> ``W3``; other files by their stem."""
     stem = path.stem
     return stem[5:] if stem.startswith("test_") and len(stem) > 5 else stem
 
 
-@app.command("conformance-report")
+@command("conformance-report", panel=DATA)
 def conformance_report_cmd(
     files: list[Path] = typer.Argument(None, help="Data sets (Parquet), e.g. test_W*.parquet."),
     data: list[Path] = typer.Option(
@@ -319,7 +271,11 @@ def conformance_report_cmd(
     ),
     raw: bool = typer.Option(False, "--raw", help="Use the uncalibrated hull."),
 ) -> None:
-    """Coverage (Clopper-Pearson 95%) overall and per state column, and mean set widths."""
+    """Coverage and set widths per data set and state column.
+
+    Coverage with its Clopper-Pearson 95% interval, overall and per state column, for each
+    data set (and the held-out part of D with --heldout); writes OUT.csv and OUT.md.
+    """
     from percorr.contracts import (
         SHIPPED_CONTRACTS,
         ContractSplit,
@@ -384,3 +340,61 @@ def conformance_report_cmd(
 
     typer.echo(markdown_table(rows))
     typer.echo(f"wrote {out.with_suffix('.csv')} and {out.with_suffix('.md')}")
+
+
+@command("compare-ppc", panel=DATA)
+def compare_ppc(
+    out_dir: Path = typer.Option(Path("benchmarks"), help="Where to write the tables."),
+    data: Path | None = typer.Option(
+        None,
+        "--data",
+        help="Compare on this data set D instead (ppc_acc_comparison.{csv,md}: the documented "
+        "split, held-out test part of D only) and print the shipped-default choice.",
+    ),
+    n: int = typer.Option(5000, help="Synthetic pairs."),
+    seed: int = typer.Option(0, help="Seed of the synthetic data, the split and the fits."),
+    confidence_level: float = typer.Option(0.9, help="Target coverage of the calibrated sets."),
+    quick: bool = typer.Option(False, help="Tiny budgets (a smoke test, not results)."),
+    torchbnn: bool = typer.Option(True, help="Train the torchbnn peer side by side."),
+    save_contracts: Path | None = typer.Option(
+        None, help="Also save every fitted contract into this folder."
+    ),
+) -> None:
+    """Compare every contract estimator, calibrated and not.
+
+    On synthetic data with a Theorem 1 check (ppc_comparison, ppc_torchbnn, ppc_theorem1), or
+    with --data on the held-out test part of D.
+    """
+    if data is not None:
+        from percorr.studies.ppc_acc import run_acc_comparison
+
+        _, choice = run_acc_comparison(
+            data,
+            out_dir,
+            seed=seed,
+            confidence_level=confidence_level,
+            overrides={"epochs": 3} if quick else None,
+            contracts_dir=save_contracts,
+            log=lambda m: typer.echo(m, err=True),
+        )
+        typer.echo((out_dir / "ppc_acc_comparison.md").read_text(encoding="utf-8"))
+        typer.echo(f"shipped default by the rule: {choice['method']} ({choice['preset']})")
+        return
+    from percorr.studies.ppc_compare import run_comparison
+
+    if n < 100:
+        fail(f"--n must be at least 100, got {n}")
+    run_comparison(
+        out_dir,
+        n=n,
+        seed=seed,
+        confidence_level=confidence_level,
+        quick=quick,
+        torchbnn=torchbnn,
+        contracts_dir=save_contracts,
+        log=lambda m: typer.echo(m, err=True),
+    )
+    for stem in ("ppc_comparison", "ppc_torchbnn", "ppc_theorem1"):
+        md = out_dir / f"{stem}.md"
+        if md.exists():
+            typer.echo(md.read_text(encoding="utf-8"))

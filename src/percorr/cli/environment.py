@@ -6,12 +6,12 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import DATA, command, fail, parse_names
 
 _SHIPPED_COMMAND = "percorr fit-env D.parquet --out src/percorr/data/environment/environment.json"
 
 
-@app.command("fit-env")
+@command("fit-env", panel=DATA)
 def fit_env(
     data: Path = typer.Argument(..., help="Data set D (a percorr collect file: episode, time)."),
     out: Path = typer.Option(..., "--out", help="Estimator file to write (JSON)."),
@@ -21,10 +21,11 @@ def fit_env(
     holdout: float = typer.Option(0.2, help="Share of each weather's episodes held out."),
     seed: int = typer.Option(0, help="Seed of the held-out episode draw."),
 ) -> None:
-    """Fit the environment estimator on D (fog, rain and sun altitude from 6 s windows of y).
+    """Fit the environment estimator on D.
 
-    The shipped estimator is rebuilt with the defaults:
-    `percorr fit-env D.parquet --out src/percorr/data/environment/environment.json`.
+    It infers the weather (fog, rain and sun altitude) from 6 s windows of h's outputs y. The
+    shipped estimator is rebuilt with the defaults: percorr fit-env D.parquet --out
+    src/percorr/data/environment/environment.json
     """
     from percorr.contracts import load_dataset
     from percorr.contracts.environment import (
@@ -71,7 +72,7 @@ def fit_env(
     typer.echo(f"wrote {path}")
 
 
-@app.command("env-report")
+@command("env-report", panel=DATA)
 def env_report(
     out: Path = typer.Option(Path("results/environment"), help="Output folder."),
     data: Path | None = typer.Option(
@@ -92,9 +93,10 @@ def env_report(
     pairs: int = typer.Option(1000, help="Pairs collected per test weather."),
     progress: bool = typer.Option(True, help="Show progress on stderr."),
 ) -> None:
-    """Accuracy of the inferred environment per test weather and the out-of-E' flag rates.
+    """Accuracy of the inferred environment per test weather.
 
-    Writes environment.csv (one row per data source x method x weather) and environment.png.
+    With the rates at which it is flagged outside the contract's E'. Writes environment.csv
+    (one row per data source x method x weather) and environment.png.
     """
     from percorr.contracts.environment import load_environment_estimator
     from percorr.experiment.environment_report import write_environment_report

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import SEARCH, command, fail, parse_names
 
 
-@app.command()
+@command(panel=SEARCH)
 def falsify(
     space: Path | None = typer.Option(
         None, help="Search-space TOML file (default: the example shipped with percorr)."
@@ -34,12 +34,13 @@ def falsify(
         "local", help="local (this process) or ray (RAY_ADDRESS or a local Ray)."
     ),
 ) -> None:
-    """Search for unsafe runs with VerifAI's samplers against uniform random sampling.
+    """Search for unsafe runs with VerifAI's samplers.
 
-    Every candidate is scored by its robustness (smallest margin to the unsafe set over the run,
-    in metres; <= 0 means unsafe). Writes evaluations.parquet/.csv, failures.toml (replay it with
-    the printed `percorr evaluate` command), summary.json, comparison.md and
-    failures_vs_simulations.png. Rerunning the same command with the same --out resumes.
+    The samplers are compared with uniform random sampling. Every candidate is scored by its
+    robustness (smallest margin to the unsafe set over the run, in metres; <= 0 means unsafe).
+    Writes evaluations.parquet/.csv, failures.toml (replay it with the printed percorr evaluate
+    command), summary.json, comparison.md and failures_vs_simulations.png. Rerunning the same
+    command with the same --out resumes.
     """
     from percorr.search.backends import ObserverSpec, make_backend
     from percorr.search.falsify import FalsifyConfig, load_search_space

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail
+from percorr.cli._app import GUARANTEES, command, fail
 
 
-@app.command("invariant-set")
+@command("invariant-set", panel=GUARANTEES)
 def invariant_set(
     out: Path = typer.Option(Path("results/invariant"), help="Output folder."),
     samples: int = typer.Option(
@@ -19,10 +19,11 @@ def invariant_set(
     seed: int = typer.Option(0, help="Seed of the checks (the computation draws no randoms)."),
     quick: bool = typer.Option(False, help="Coarse grids (seconds): for smoke tests only."),
 ) -> None:
-    """Compute R for the ACC loop under h* and C1-C3, check its invariance, save it, draw it.
+    """Compute, check, save and draw the invariant set R.
 
-    Writes OUT/invariant_set.npz, OUT/invariant_check.json, OUT/invariant_traces.npz and
-    OUT/invariant_set.png, and prints the share of next states inside R per controller.
+    R is the invariant set of the ACC loop under h* and C1-C3. Writes OUT/invariant_set.npz,
+    OUT/invariant_check.json, OUT/invariant_traces.npz and OUT/invariant_set.png, and prints the
+    share of next states inside R per controller.
     """
     from percorr.experiment.invariant_set import InvariantConfig, build_invariant_set
 

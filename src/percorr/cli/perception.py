@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import DATA, command, fail, parse_names
 from percorr.util.files import write_json
 
 
@@ -20,7 +20,7 @@ def _set_threads(threads: int) -> None:
         torch.set_num_threads(threads)
 
 
-@app.command("train-perception")
+@command("train-perception", panel=DATA)
 def train_perception_cmd(
     out: Path | None = typer.Option(
         None, help="Weights file to write (default: the package's shipped weights file)."
@@ -34,8 +34,12 @@ def train_perception_cmd(
         1, help="CPU threads for torch (0: torch's default; one is robust on a busy machine)."
     ),
 ) -> None:
-    """Render training images (weathers TR01-TR20) and train the detector and lane network from
-    scratch; writes the weights (with their metadata) and a JSON card of the run beside them."""
+    """Train the learned perception h from scratch.
+
+    Renders training images in the weathers TR01-TR20 and trains the detector and the lane
+    network; writes the
+    weights (with their metadata) and a JSON card of the run beside them.
+    """
     from percorr.perception.train import TrainConfig, train_perception
     from percorr.perception.weights import default_weights_path, save_weights
     from percorr.sim.camera import CameraConfig
@@ -59,7 +63,7 @@ def train_perception_cmd(
     )
 
 
-@app.command("perception-report")
+@command("perception-report", panel=DATA)
 def perception_report_cmd(
     out: Path = typer.Option(Path("results/perception"), help="Output folder."),
     weathers: str = typer.Option(
@@ -72,8 +76,11 @@ def perception_report_cmd(
         1, help="CPU threads for torch (0: torch's default; one is robust on a busy machine)."
     ),
 ) -> None:
-    """Per-weather accuracy of h: detection recall by distance band, false-positive rate and
-    d_F, d_L, theta errors; writes a CSV and a figure per weather."""
+    """Accuracy of h per weather (a CSV and figures).
+
+    Writes a CSV and a figure per weather: detection recall by distance band, false-positive rate,
+    and the errors in d_F, d_L and theta.
+    """
     from percorr.experiment.perception_report import write_report
     from percorr.perception import load_perception
     from percorr.sim.weather import TEST_WEATHERS, TRAIN_WEATHERS

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app
+from percorr.cli._app import RUN, command
 
 
-@app.command()
+@command(panel=RUN)
 def reproduce(
     out: Path = typer.Option(Path("results"), help="Output folder."),
     seed: int = typer.Option(0, help="Seed."),
@@ -29,10 +29,13 @@ def reproduce(
         "with h and with h corrected; 1 runs every stage in turn. The results are the same.",
     ),
 ) -> None:
-    """Everything on built-in defaults: contact sheet, the 54 scenarios with h*, the invariant
-    set R, the accuracy report of h, the 54 scenarios with h, conformance of the shipped
-    contracts in the test weathers, the 54 scenarios with h corrected (Tables I-II,
-    summary.json, Figures 3-4, a film), environment inference and results/report.html."""
+    """The whole experiment on built-in defaults.
+
+    Writes into one folder: the contact sheet, the 54 scenarios with h*, the invariant set R, the
+    accuracy report of h, the 54 scenarios with h, conformance of the shipped contracts in the test
+    weathers, the 54 scenarios with h corrected (Tables I-II, summary.json, Figures 3-4, a film),
+    environment inference and OUT/report.html.
+    """
     from percorr.experiment.reproduce import reproduce as run
 
     for line in run(

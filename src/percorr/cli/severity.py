@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import app, fail, parse_names
+from percorr.cli._app import SEARCH, command, fail, parse_names
 
 
-@app.command("severity-map")
+@command("severity-map", panel=SEARCH)
 def severity_map(
     out: Path = typer.Option(Path("results/severity"), help="Output folder."),
     grid: int = typer.Option(8, help="Levels per axis (fog and rain, evenly 0..100 %)."),
@@ -27,8 +27,11 @@ def severity_map(
     ),
     progress: bool = typer.Option(True, help="Show progress on stderr."),
 ) -> None:
-    """Run h and h corrected on every fog x rain cell x track x controller; write severity.csv,
-    severity_map.png and timing.json. Resumable: batches already in OUT/batches are skipped."""
+    """Map the safety of h and h corrected over fog x rain.
+
+    Runs every fog x rain cell x track x controller; writes severity.csv, severity_map.png and
+    timing.json. Resumable: batches already in OUT/batches are skipped.
+    """
     from percorr.experiment.observers import load_contract_spec
     from percorr.experiment.severity_report import read_severity_csv, severity_summary
     from percorr.search.backends import BACKENDS

@@ -25,7 +25,8 @@ class BoundedErrorContract:
     Args:
         x_names: the state columns covered, one per entry of ``y_columns``.
         y_columns: index in ``y`` of the observation of each covered state column.
-        err_lower, err_upper: error bounds per covered column (same units as the column).
+        err_lower: lower error bound per covered column (same units as the column).
+        err_upper: upper error bound per covered column.
         n_samples: N samples per set, a frozen uniform grid over the box drawn from ``rng``.
         rng: generator for the sample bank.
         rel_tol: outward widening by ``rel_tol * max(1, |y|)``, so that the box stays sound

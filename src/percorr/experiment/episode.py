@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from percorr.control import ControllerMemory, make_batch_controller
+from percorr.control import ControllerMemory
 from percorr.experiment.evaluate import ScenarioResult, results_from_log
 from percorr.experiment.figures import (
     draw_boxes,
@@ -24,7 +24,7 @@ from percorr.experiment.figures import (
     side_by_side,
 )
 from percorr.experiment.grid import grid_scenario
-from percorr.experiment.observers import make_observer
+from percorr.experiment.observers import make_loop
 from percorr.experiment.runner import EpisodeLog, Observer, run_closed_loop
 from percorr.sim.camera import Frame
 from percorr.sim.weather import Weather
@@ -95,6 +95,7 @@ class Recorder:
     Every ``every``-th step while that scene runs, the frame is drawn with h's detections and
     lanes and, for a corrected observer, the lane-frame inset of its set and choice. The other
     scenes of the batch run on unrecorded, so one scene of a batched evaluation can be filmed.
+    (The robust corrector chooses only when the controller acts: its inset is drawn then.)
     """
 
     def __init__(self, inner: Observer, every: int, scale: int = 3, scene: int = 0) -> None:
@@ -105,11 +106,13 @@ class Recorder:
         self.scene = scene
         self.images: list[Image.Image] = []
         self._step = 0
+        self._pending: tuple[Image.Image, FloatArray, int] | None = None  # frame, truth, row
 
     def reset(self, batch: int) -> None:
         self.inner.reset(batch)
         self._step = 0
         self.images = []
+        self._pending = None
 
     def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
         i = self.scene
@@ -117,40 +120,59 @@ class Recorder:
         self._step += 1
         y, frame = self.inner.observe(world, keep or need_frame)
         if keep:
-            if frame is None:
-                frame = world.render()
-            boxes = getattr(self.inner, "last_boxes", None)
-            conf = getattr(self.inner, "last_conf", None)
-            lanes = getattr(self.inner, "last_lanes", None)
-            labels: list[str] = []
-            if boxes is not None and conf is not None:
-                box = np.asarray(boxes)[i : i + 1]
-                labels = [f"car {float(np.asarray(conf)[i]):.2f}"]
-            else:
-                box = np.full((1, 4), np.nan)
-            polylines = list(lanes[i]) if lanes else []
-            image = draw_boxes(frame.rgb[i], box, labels, scale=self.scale, lane_points=polylines)
-            record = getattr(self.inner, "step_record", None)
-            rec = record() if record is not None else {}
-            if "env_mean" in rec:  # the recorder shows the true weather; the observer never saw it
-                image = _env_overlay(image, rec, world.weathers[i], i)
-            if "set_lower" in rec:  # a corrected observer: add the lane-frame inset
-                inset = lane_inset(
-                    world.x[i],  # the recorder draws the truth; the observer never saw it
-                    rec["y_h"][i],
-                    rec["set_lower"][i],
-                    rec["set_upper"][i],
-                    rec["x_hat"][i],
-                    height=image.height,
-                )
-                image = side_by_side(image, inset)
-            self.images.append(image)
+            self._draw(world, frame, i)
         return y, frame
+
+    def _draw(self, world: World, frame: Frame | None, i: int) -> None:
+        """Keep the frame of the filmed scene, at row ``i`` of this step."""
+        if frame is None:
+            frame = world.render()
+        boxes = getattr(self.inner, "last_boxes", None)
+        conf = getattr(self.inner, "last_conf", None)
+        lanes = getattr(self.inner, "last_lanes", None)
+        labels: list[str] = []
+        if boxes is not None and conf is not None:
+            box = np.asarray(boxes)[i : i + 1]
+            labels = [f"car {float(np.asarray(conf)[i]):.2f}"]
+        else:
+            box = np.full((1, 4), np.nan)
+        polylines = list(lanes[i]) if lanes else []
+        image = draw_boxes(frame.rgb[i], box, labels, scale=self.scale, lane_points=polylines)
+        record = getattr(self.inner, "step_record", None)
+        rec = record() if record is not None else {}
+        if "env_mean" in rec:  # the recorder shows the true weather; the observer never saw it
+            image = _env_overlay(image, rec, world.weathers[i], i)
+        if "set_lower" in rec and "x_hat" not in rec:  # chosen after the controller acts
+            self._pending = (image, world.x[i].copy(), i)
+        else:
+            self.images.append(self._with_inset(image, world.x[i], rec, i))
+
+    def _with_inset(
+        self, image: Image.Image, true_state: FloatArray, rec: dict[str, FloatArray], i: int
+    ) -> Image.Image:
+        """A corrected observer's frame with the lane-frame inset beside it (row ``i`` of the
+        records); others as they are. ``true_state (7,)``: the recorder draws the truth; the
+        observer never saw it."""
+        if "set_lower" not in rec:
+            return image
+        inset = lane_inset(
+            true_state,
+            rec["y_h"][i],
+            rec["set_lower"][i],
+            rec["set_upper"][i],
+            rec["x_hat"][i],
+            height=image.height,
+        )
+        return side_by_side(image, inset)
 
     def after_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
         hook = getattr(self.inner, "after_control", None)
         if hook is not None:
             hook(u, memory, dt)
+        if self._pending is not None:
+            image, true_state, i = self._pending
+            self._pending = None
+            self.images.append(self._with_inset(image, true_state, self.step_record(), i))
 
     def step_record(self) -> dict[str, FloatArray]:
         record = getattr(self.inner, "step_record", None)
@@ -170,19 +192,25 @@ def run_episode_files(
     scale: int = 2,
     progress: bool = True,
     environment: bool = True,
+    corrector: str = "paper",
+    monitor: bool = False,
 ) -> EpisodeFiles:
     """Run the grid scenario ``track-weather-controller`` with ``observer``; write the files.
 
     With the ``corrected`` observer (``contract``: a file or a shipped name), every GIF frame
     also shows a lane-frame inset with the predicted set and the corrector's choice, and (with
-    ``environment``) the inferred environment from the shipped estimator.
+    ``environment``, for the correctors that pick a state) the inferred environment from the
+    shipped estimator. ``corrector`` and ``monitor`` choose the corrected loop
+    (:func:`percorr.experiment.observers.make_loop`); the files are then named by its label,
+    e.g. ``T1-W1-C1-corrected-value-monitor.gif``.
     """
     from percorr.experiment.corrected import CorrectedObserver
 
     scenario = grid_scenario(track, weather, controller)
     world = World([scenario])
-    ctrl = make_batch_controller([scenario.controller])
-    obs = make_observer(observer, contract)
+    loop = make_loop(observer, contract, corrector, monitor)
+    ctrl = loop.make_controller([scenario])
+    obs = loop.observer
     if environment and isinstance(obs, CorrectedObserver):
         from percorr.contracts.environment import load_environment_estimator
         from percorr.runtime.environment import EnvironmentMonitor
@@ -194,7 +222,7 @@ def run_episode_files(
         log: EpisodeLog = run_closed_loop(
             world, ctrl, rec, seed=seed, on_step=lambda i, n: bar.update(i)
         )
-    return write_episode_files(world, log, rec, 0, observer, out, fps=fps)
+    return write_episode_files(world, log, rec, 0, loop.label, out, fps=fps)
 
 
 def write_episode_files(

@@ -324,11 +324,14 @@ def evaluate_batch_log(
     seed: int = 0,
     progress: bool = True,
     world: World | None = None,
+    make_controller: Callable[[Sequence[Scenario]], object] | None = None,
 ) -> tuple[list[ScenarioResult], EpisodeLog]:
     """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar.
 
     ``world``: a world built from ``scenarios`` to run in (to inspect it afterwards); by default
-    a new one."""
+    a new one. ``make_controller``: the controllers that belong to ``observer`` if it is not a
+    plain one (a corrected loop's, see :func:`percorr.experiment.observers.make_loop`); by
+    default the scenarios' own."""
     from percorr.control import make_batch_controller
     from percorr.util.progress import Progress
 
@@ -338,7 +341,9 @@ def evaluate_batch_log(
         return evaluate(
             scenarios,
             observer,
-            lambda scs: make_batch_controller([s.controller for s in scs]),
+            make_controller
+            if make_controller is not None
+            else lambda scs: make_batch_controller([s.controller for s in scs]),
             seed=seed,
             on_step=lambda i, n: bar.update(i, f"{n} running"),
             world=world,
@@ -346,7 +351,13 @@ def evaluate_batch_log(
 
 
 def evaluate_batch(
-    scenarios: Sequence[Scenario], observer: Observer, seed: int = 0, progress: bool = True
+    scenarios: Sequence[Scenario],
+    observer: Observer,
+    seed: int = 0,
+    progress: bool = True,
+    make_controller: Callable[[Sequence[Scenario]], object] | None = None,
 ) -> list[ScenarioResult]:
     """:func:`evaluate_batch_log` without the log."""
-    return evaluate_batch_log(scenarios, observer, seed=seed, progress=progress)[0]
+    return evaluate_batch_log(
+        scenarios, observer, seed=seed, progress=progress, make_controller=make_controller
+    )[0]

@@ -221,7 +221,8 @@ class RobustCorrector:
         Args:
             pset: the set ``M^-1(y)`` over ``theta, d_L, d_F`` (B scenes).
             y: ``(B, 3)`` h's observation.
-            v_e, v_f: ``(B,)`` [m/s] odometry and the controller's lead-speed estimate.
+            v_e: ``(B,)`` [m/s] odometry.
+            v_f: ``(B,)`` [m/s] the controller's lead-speed estimate.
             nominal: ``(B, 3)`` the paper's corrected observation ``h*(C_J(M^-1(y)))``, needed
                 by ``nominal="paper"`` and ``"paper_lateral"``.
         """
@@ -288,7 +289,8 @@ class RobustCorrector:
             observations: ``(K, B, 3)`` the observations the controller actually saw (the
                 candidates, or a fallback policy's version of them).
             controls: ``(K, B, 3)`` the controller's command on each of them.
-            v_e, v_f: ``(B,)`` [m/s] as given to :meth:`candidates`.
+            v_e: ``(B,)`` [m/s] as given to :meth:`candidates`.
+            v_f: ``(B,)`` [m/s] as given to :meth:`candidates`.
         """
         v_e = np.asarray(v_e, dtype=np.float64)
         v_f = np.asarray(v_f, dtype=np.float64)

@@ -54,6 +54,7 @@ from typing import Any, Final, Protocol
 from percorr import __version__
 from percorr.errors import ConfigError
 from percorr.experiment.evaluate import ScenarioResult
+from percorr.experiment.observers import ClosedLoop, check_corrector
 from percorr.experiment.runner import Observer
 from percorr.experiment.scenario_files import scenario_to_dict
 from percorr.search.robustness import Robustness
@@ -92,30 +93,57 @@ def _is_file_ref(value: str) -> bool:
 class ObserverSpec:
     """What to build in every worker: an observer by name (and contract), or a factory.
 
-    ``name``: ``perfect``, ``learned`` or ``corrected`` (see
+    ``name``: ``perfect``, ``learned``, ``filtered`` or ``corrected`` (see
     :func:`percorr.experiment.observers.make_observer`). ``contract``: for ``corrected``, a file
     (``*.pt``) or the name of a shipped contract; :meth:`create` reads a file's bytes into
-    ``contract_bytes`` so that remote workers need not see it. ``factory``: a picklable
-    zero-argument callable returning an :class:`~percorr.experiment.runner.Observer`, for
-    observers that ``make_observer`` does not build (another corrector); ``name`` then only
-    labels it, and the result key includes the factory's qualified name, not its state.
+    ``contract_bytes`` so that remote workers need not see it. ``corrector`` and ``monitor``: for
+    ``corrected``, the corrector (``paper``, ``value``, ``channelwise``, ``robust``) and whether
+    its sets pass the conformance monitor (:func:`percorr.experiment.observers.make_loop`); the
+    defaults ``paper`` without monitor are the paper's observer, and only other choices enter
+    :meth:`identity` (so the keys of existing checkpoints stay valid). ``factory``: a picklable
+    zero-argument callable returning an :class:`~percorr.experiment.runner.Observer` (driven by
+    the scenarios' own controllers), for observers that ``make_loop`` does not build; ``name``
+    then only labels it, and the result key includes the factory's qualified name, not its
+    state.
     """
 
     name: str
     contract: str | None = None
     contract_bytes: bytes | None = field(default=None, repr=False)
     factory: Callable[[], Observer] | None = None
+    corrector: str = "paper"
+    monitor: bool = False
+
+    def __post_init__(self) -> None:
+        if self.factory is not None:
+            if self.corrector != "paper" or self.monitor:
+                raise ConfigError("an observer factory takes no corrector or monitor choice")
+            return
+        check_corrector(self.name, self.corrector, self.monitor)
+
+    @property
+    def default_corrector(self) -> bool:
+        """The paper's corrector without monitor (or no corrected observer at all)."""
+        return self.corrector == "paper" and not self.monitor
 
     @classmethod
-    def create(cls, name: str, contract: str | Path | None = None) -> ObserverSpec:
-        """A spec for ``make_observer(name, contract)``, checked now (unknown observer, a contract
-        for another observer, a missing or unreadable contract file)."""
+    def create(
+        cls,
+        name: str,
+        contract: str | Path | None = None,
+        corrector: str = "paper",
+        monitor: bool = False,
+    ) -> ObserverSpec:
+        """A spec for ``make_loop(name, contract, corrector, monitor)``, checked now (unknown
+        observer or corrector, a contract, corrector or monitor for another observer, a missing
+        or unreadable contract file)."""
         from percorr.experiment.observers import OBSERVERS, load_contract_spec
 
         if name not in OBSERVERS:
             raise ConfigError(f"unknown observer {name!r}; known: {', '.join(OBSERVERS)}")
         if contract is not None and name != "corrected":
             raise ConfigError("a contract applies only to the corrected observer")
+        check_corrector(name, corrector, monitor)
         if name != "corrected":
             return cls(name)
         spec = str(contract) if contract is not None else None
@@ -123,7 +151,7 @@ class ObserverSpec:
         data = None
         if spec is not None and Path(spec).is_file():
             data = Path(spec).read_bytes()
-        return cls(name, spec, data)
+        return cls(name, spec, data, corrector=corrector, monitor=monitor)
 
     def identity(self) -> dict[str, Any]:
         """What the results depend on (hashed into every job key)."""
@@ -134,19 +162,27 @@ class ObserverSpec:
         if self.factory is not None:
             f = self.factory
             factory = f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', repr(f))}"
-        return {"observer": self.name, "contract": contract, "factory": factory}
+        out: dict[str, Any] = {"observer": self.name, "contract": contract, "factory": factory}
+        if not self.default_corrector:
+            out.update(corrector=self.corrector, monitor=self.monitor)
+        return out
 
     def build(self) -> Observer:
         """The observer, in this process (contract bytes written to a temporary file if the
-        original path is not here)."""
-        from percorr.experiment.observers import make_observer
+        original path is not here). A corrector or monitor choice needs its own controllers
+        too: see :meth:`build_loop`."""
+        return self.build_loop().observer
+
+    def build_loop(self) -> ClosedLoop:
+        """The observer with the controllers it runs with, in this process."""
+        from percorr.experiment.observers import make_loop, scenario_controllers
 
         if self.factory is not None:
-            return self.factory()
+            return ClosedLoop(self.factory(), scenario_controllers, self.name)
         contract: str | None = self.contract
         if self.contract_bytes is not None:
             contract = str(_materialise_contract(self.contract, self.contract_bytes))
-        return make_observer(self.name, contract)
+        return make_loop(self.name, contract, self.corrector, self.monitor, self.contract)
 
 
 def _materialise_contract(original: str | None, data: bytes) -> Path:
@@ -287,21 +323,16 @@ def _floats(cls: type, row: dict[str, Any]) -> dict[str, Any]:
 def run_batch(job: BatchJob, observer: ObserverSpec, seed: int) -> BatchResult:
     """Run one job in this process: one world of its scenarios, reset with ``seed``.
 
-    With the observer's own name in every row (a factory-built observer keeps its own).
+    With the observer's own name in every row (a factory-built observer keeps its own), and the
+    controllers that go with it (:meth:`ObserverSpec.build_loop`).
     """
-    from percorr.control import make_batch_controller
     from percorr.experiment.evaluate import evaluate
     from percorr.search.robustness import episode_robustness
 
     t0 = time.perf_counter()
     scenarios, originals = _local_scenarios(job)
-    obs = observer.build()
-    rows, log = evaluate(
-        scenarios,
-        obs,
-        lambda scs: make_batch_controller([s.controller for s in scs]),
-        seed=seed,
-    )
+    loop = observer.build_loop()
+    rows, log = evaluate(scenarios, loop.observer, loop.make_controller, seed=seed)
     rows = [
         dataclasses.replace(r, track=o.track, weather=o.weather)
         for r, o in zip(rows, originals, strict=True)
