@@ -99,7 +99,7 @@ def test_sets_hold_n_samples_and_calibration_moves_the_box_by_q(fitted, data, me
     assert raw.names == COLS
     np.testing.assert_allclose(cal.lower, raw.lower - est.quantile * est.x_std, atol=1e-9)
     # upper faces move by q too, and open to 1000 m from the d_F cap on (the target transform)
-    _, _, hi = est._raw(est.features(test.Y))  # normalised, capped units
+    _, _, hi = est._raw_rows(est.features(test.Y))  # normalised, capped units
     hi_capped = (hi + est.quantile) * est.x_std + est.x_mean
     opened = hi_capped >= est.transform.target_caps_vector(COLS)
     assert opened[:, :2].sum() == 0  # only d_F is capped

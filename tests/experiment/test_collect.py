@@ -32,7 +32,7 @@ from percorr.perception.perfect import perfect_observer
 from percorr.rng import make_rng
 from percorr.runtime.lane_filter import FILTERED_Y_COLUMNS
 from percorr.sim.weather import CONTRACT_WEATHERS, WEATHER_FIELDS
-from percorr.sim.world import World
+from percorr.sim.world import World, WorldView
 from percorr.types import STATE_NAMES, FloatArray
 
 SMALL = CollectConfig(duration=1.0)  # 20 steps per episode
@@ -57,6 +57,9 @@ class _TruthObserver:
 
     def reset(self, batch: int) -> None:
         del batch
+
+    def select(self, rows: np.ndarray) -> None:
+        del rows
 
     def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, None]:
         del need_frame
@@ -156,8 +159,8 @@ def test_y_comes_from_h_on_every_step(small: Collection, monkeypatch: pytest.Mon
     calls: list[int] = []
     original = LearnedObserver.observe
 
-    def counting(self: LearnedObserver, world: World, need_frame: bool) -> tuple:
-        calls.append(world.steps)
+    def counting(self: LearnedObserver, world: WorldView, need_frame: bool) -> tuple:
+        calls.append(world.world.steps)  # a view of the scenes still running
         return original(self, world, need_frame)
 
     monkeypatch.setattr(LearnedObserver, "observe", counting)

@@ -64,6 +64,7 @@ def _result(name: str, track: str, weather: str, controller: str, violation: str
         weather=weather,
         controller=controller,
         observer="perfect",
+        seed=0,
         safe=violation in ("none", "timeout"),
         finished=finished,
         violation=violation,

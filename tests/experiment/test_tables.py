@@ -13,7 +13,9 @@ from percorr.experiment.evaluate import ScenarioResult, read_results, write_resu
 from percorr.experiment.tables import compare, summary, table1, table2, write_table
 
 
-def _row(name: str, observer: str, ok: bool, ttf: float = 30.0, **kw: float) -> ScenarioResult:
+def _row(
+    name: str, observer: str, ok: bool, ttf: float = 30.0, seed: int = 0, **kw: float
+) -> ScenarioResult:
     track, weather, ctrl = name.split("-")
     return ScenarioResult(
         scenario=name,
@@ -21,6 +23,7 @@ def _row(name: str, observer: str, ok: bool, ttf: float = 30.0, **kw: float) -> 
         weather=weather,
         controller=ctrl,
         observer=observer,
+        seed=seed,
         safe=ok,
         finished=ok,
         violation="none" if ok else "lane_departure",

@@ -257,11 +257,11 @@ def test_falsify_writes_its_outputs_and_the_failures_replay_bit_for_bit(tmp_path
     assert (out / "failures_vs_simulations.png").stat().st_size > 10_000
     assert "| random | 3 |" in (out / "comparison.md").read_text("utf-8")
     rep = run.replay
-    # How many of the failures still fail as a batch of their own depends on render noise
-    # (shared by batch-mates) and so on the machine's floating point; the file holds exactly
-    # those that do, and there is no file when none does.
-    assert rep["found"] == int(np.sum(rho <= 0)) >= 1 and 0 <= rep["confirmed"] <= rep["found"]
-    assert (out / "failures.toml").exists() == (rep["confirmed"] > 0)
+    # A scene's run does not depend on its batch: every failure of the search fails again in
+    # the replay, with the search's robustness to the bit.
+    assert rep["found"] == int(np.sum(rho <= 0)) >= 1
+    assert rep["confirmed"] == rep["exact"] == rep["found"]
+    assert (out / "failures.toml").exists()
     assert rep["command"].split()[2:4] == ["--observer", "learned"]
     # the same command again resumes: nothing is simulated, the outputs are the same
     csv_before = (out / "evaluations.csv").read_bytes()
@@ -277,7 +277,7 @@ def test_replayed_failures_rerun_byte_for_byte_with_the_printed_command(tmp_path
     # h leaves the lane within seconds in W1 and W2, in any batch: both replay as failures.
     failures = [grid_scenario("T1", "W1", "C1"), grid_scenario("T3", "W2", "C2")]
     rep = replay_failures(failures, ObserverSpec.create("learned"), 0, tmp_path)
-    assert rep["found"] == rep["confirmed"] == 2 and rep["rounds"] == 1
+    assert rep["found"] == rep["confirmed"] == 2
     cmd = rep["command"].split()[2:]
     assert cmd[:2] == ["--observer", "learned"]
     assert run_app(["evaluate", *cmd, "--out", str(tmp_path / "again")]) == 0

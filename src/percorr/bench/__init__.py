@@ -11,10 +11,10 @@ import platform
 from collections.abc import Callable
 
 
-def _lazy(module: str) -> Callable[[bool], dict[str, float]]:
+def _lazy(module: str, function: str = "run") -> Callable[[bool], dict[str, float]]:
     def run(quick: bool) -> dict[str, float]:
         mod = importlib.import_module(module)
-        result: dict[str, float] = mod.run(quick)
+        result: dict[str, float] = getattr(mod, function)(quick)
         return result
 
     return run
@@ -27,6 +27,9 @@ GROUPS: dict[str, Callable[[bool], dict[str, float]]] = {
     "contracts": _lazy("percorr.bench.contracts"),
     "collect": _lazy("percorr.bench.collect"),
     "correction": _lazy("percorr.bench.correction"),
+    "numerics": _lazy("percorr.bench.numerics"),
+    "evaluate": _lazy("percorr.bench.evaluate"),
+    "independence": _lazy("percorr.bench.evaluate", "run_independence"),
 }
 
 

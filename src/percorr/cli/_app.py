@@ -13,7 +13,7 @@ import typer
 from typer.core import HAS_RICH
 from typer.models import ParameterInfo
 
-from percorr.errors import PercorrError
+from percorr.errors import ConfigError, PercorrError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -181,6 +181,37 @@ def check_corrected_options(observer: str, contract: str, corrector: str, monito
 def parse_names(text: str) -> list[str]:
     """Split ``"T1,T2, T3"`` into ``["T1", "T2", "T3"]`` (empty items dropped)."""
     return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def seeds_option(default: str = "") -> Any:
+    """The ``--seeds`` option: a count or a list of seeds."""
+    return typer.Option(
+        default,
+        help="Run every scenario with several seeds: a count N (the seeds --seed, --seed + 1, "
+        "..., --seed + N - 1) or a comma-separated list (0,3,7). Default: "
+        + (f"{default} seeds." if default else "--seed only."),
+    )
+
+
+def parse_seeds(text: str, seed: int) -> list[int]:
+    """The seeds of ``--seeds`` (``""``: ``[seed]``); a bad value is a one-line error."""
+    text = text.strip()
+    if not text:
+        return [int(seed)]
+    try:
+        if "," not in text:
+            n = int(text)
+            if n < 1:
+                raise ValueError
+            return [int(seed) + k for k in range(n)]
+        seeds = [int(t) for t in parse_names(text)]
+    except ValueError:
+        raise ConfigError(
+            f"--seeds must be a positive count or a comma-separated list of integers, got {text!r}"
+        ) from None
+    if len(set(seeds)) != len(seeds) or any(s < 0 for s in seeds):
+        raise ConfigError(f"--seeds must be distinct non-negative integers, got {text!r}")
+    return seeds
 
 
 if __name__ == "__main__":  # pragma: no cover

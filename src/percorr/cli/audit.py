@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import GUARANTEES, command, fail, parse_names
+from percorr.cli._app import GUARANTEES, command, fail, parse_names, parse_seeds, seeds_option
 
 
 @command("audit-risk", panel=GUARANTEES)
@@ -76,7 +76,8 @@ def evaluate_correctors(
         "test", help="test (the 54 scenarios, W1-W6) or development (contract weathers)."
     ),
     out: Path = typer.Option(Path("results"), help="Output folder (evaluate/, tables/)."),
-    seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
+    seed: int = typer.Option(0, help="Seed of the scenes' random streams (render noise)."),
+    seeds: str = seeds_option(),
 ) -> None:
     """Run the grid with each corrector and compare them.
 
@@ -103,12 +104,13 @@ def evaluate_correctors(
     if grid not in ("test", "development"):
         fail(f"--grid must be test or development, got {grid!r}")
     scenarios = scenario_grid() if grid == "test" else development_grid()
-    ensure_reference_runs(out, scenarios, seed=seed)
+    run_seeds = parse_seeds(seeds, seed)
+    ensure_reference_runs(out, scenarios, seeds=run_seeds)
     labels = []
     for c in chosen:
         for m in (False, True) if monitor else (False,):
             rows, path = run_corrector(
-                c, out, seed=seed, contract=contract, monitor=m, scenarios=scenarios
+                c, out, contract=contract, monitor=m, scenarios=scenarios, seeds=run_seeds
             )
             labels.append(corrector_label(c, m, contract))
             ok = sum(r.safe and r.finished for r in rows)

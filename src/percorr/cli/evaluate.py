@@ -17,6 +17,8 @@ from percorr.cli._app import (
     fail,
     monitor_option,
     parse_names,
+    parse_seeds,
+    seeds_option,
 )
 
 if TYPE_CHECKING:
@@ -49,7 +51,8 @@ def evaluate(
     scenario_file: Path | None = typer.Option(
         None, help="TOML file of custom scenarios (one [[scenario]] table each)."
     ),
-    seed: int = typer.Option(0, help="Seed of the render noise and perception sampling."),
+    seed: int = typer.Option(0, help="Seed of the scenes' random streams (render noise)."),
+    seeds: str = seeds_option(),
     backend: str = typer.Option(
         "local", help="local (this process) or ray (Ray tasks; RAY_ADDRESS or a local Ray)."
     ),
@@ -92,16 +95,19 @@ def evaluate(
         label = corrector_label(corrector, monitor, contract or "default")
         out = out if out is not None else _DEFAULT_OUT / label
     out = out if out is not None else _DEFAULT_OUT
+    run_seeds = parse_seeds(seeds, seed)
     if backend == "local" and batch_size == 0:
         loop = make_loop(observer, contract or None, corrector, monitor)
         rows = evaluate_batch(
-            chosen, loop.observer, seed=seed, make_controller=loop.make_controller
+            chosen, loop.observer, make_controller=loop.make_controller, seeds=run_seeds
         )
     else:
         from percorr.search.backends import ObserverSpec
 
         spec = ObserverSpec.create(observer, contract or None, corrector, monitor)
-        rows = _sweep(chosen, spec, label, seed, backend, batch_size, out)
+        rows = [
+            r for s in run_seeds for r in _sweep(chosen, spec, label, s, backend, batch_size, out)
+        ]
     path = write_results_csv(rows, out / "results.csv")
     typer.echo(safety_table(rows))
     typer.echo(f"wrote {path}")

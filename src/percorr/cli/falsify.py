@@ -73,8 +73,11 @@ def falsify(
     typer.echo((out / "comparison.md").read_text(encoding="utf-8"))
     rep = result.replay
     if rep.get("file"):
-        typer.echo(f"{rep['confirmed']} of {rep['found']} failures replay; replay them with:")
+        exact = f", {rep['exact']} with the search's robustness" if "exact" in rep else ""
+        typer.echo(
+            f"{rep['confirmed']} of {rep['found']} failures fail again{exact}; replay them with:"
+        )
         typer.echo(f"  {rep['command']}")
     else:
-        typer.echo(f"no failure replays ({rep['found']} found)")
+        typer.echo("no failure found")
     typer.echo(f"wrote {out}")

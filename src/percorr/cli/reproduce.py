@@ -6,13 +6,14 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import RUN, command
+from percorr.cli._app import RUN, command, parse_seeds, seeds_option
 
 
 @command(panel=RUN)
 def reproduce(
     out: Path = typer.Option(Path("results"), help="Output folder."),
-    seed: int = typer.Option(0, help="Seed."),
+    seed: int = typer.Option(0, help="Seed (the first of --seeds)."),
+    seeds: str = seeds_option("5"),
     learned: bool = typer.Option(True, help="Run the stages with learned perception h."),
     invariant: bool = typer.Option(True, help="Recompute and check the invariant set R."),
     correctors: bool = typer.Option(
@@ -34,11 +35,19 @@ def reproduce(
     Writes into one folder: the contact sheet, the 54 scenarios with h*, the invariant set R, the
     accuracy report of h, the 54 scenarios with h, conformance of the shipped contracts in the test
     weathers, the 54 scenarios with h corrected (Tables I-II, summary.json, Figures 3-4, a film),
-    environment inference and OUT/report.html.
+    environment inference and OUT/report.html. The runs with h and with h corrected use every
+    seed of --seeds (5 by default); the headlines are their means, with 95% intervals.
     """
     from percorr.experiment.reproduce import reproduce as run
 
+    run_seeds = parse_seeds(seeds, seed)
     for line in run(
-        out, seed=seed, learned=learned, invariant=invariant, correctors=correctors, jobs=jobs
+        out,
+        seed=run_seeds[0],
+        learned=learned,
+        invariant=invariant,
+        correctors=correctors,
+        jobs=jobs,
+        seeds=run_seeds,
     ):
         typer.echo(line)

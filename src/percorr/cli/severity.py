@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from percorr.cli._app import SEARCH, command, fail, parse_names
+from percorr.cli._app import SEARCH, command, fail, parse_names, parse_seeds, seeds_option
 
 
 @command("severity-map", panel=SEARCH)
@@ -21,7 +21,8 @@ def severity_map(
     controllers: str = typer.Option("C1,C2,C3", help="Comma-separated controllers."),
     batch_size: int = typer.Option(72, help="Scenarios per lockstep batch."),
     timeout: float = typer.Option(90.0, help="Time limit of every run [s]."),
-    seed: int = typer.Option(0, help="Seed of every batch's world."),
+    seed: int = typer.Option(0, help="Seed of the scenes' random streams (render noise)."),
+    seeds: str = seeds_option(),
     backend: str = typer.Option(
         "local", help="local (this process) or ray (Ray tasks; RAY_ADDRESS or a local Ray)."
     ),
@@ -46,6 +47,7 @@ def severity_map(
         seed=seed,
         contract=contract,
         timeout=timeout,
+        seeds=tuple(parse_seeds(seeds, seed)),
     )
     if backend not in BACKENDS:
         fail(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")

@@ -288,19 +288,19 @@ class BayesRuntime:
     def forward(self, y: FloatArray) -> np.ndarray:
         """``(B, dy)`` normalised inputs -> ``(B, N, out) float32`` normalised samples.
 
-        Runs in float32: for layers this small that halves the cost of the pass.
+        Runs in float32: for layers this small that halves the cost of the pass. Every matrix
+        product is one per input (a stack of ``(1, in)`` or ``(N, in)`` blocks, which numpy
+        hands to the BLAS library block by block), so an input's samples are the same to the
+        last bit whatever the other inputs of the batch (on a fixed number of BLAS threads).
         """
-        y = y.astype(np.float32)
-        b = y.shape[0]
-        n = self.eps[0].shape[0]
+        y32 = y.astype(np.float32)[:, None, :]  # (B, 1, dy)
         wm, wv, bm, bv = self.layers[0]
-        m = y @ wm + bm
-        v = (y * y) @ wv + bv
-        h = m[:, None, :] + np.sqrt(v)[:, None, :] * self.eps[0]
+        m = y32 @ wm + bm
+        v = (y32 * y32) @ wv + bv
+        h = m + np.sqrt(v) * self.eps[0]  # (B, N, width)
         last = len(self.layers) - 1
         if last > 0:
             np.maximum(h, 0.0, out=h)
-        h = h.reshape(b * n, -1)
         for k in range(1, last + 1):
             wm, wv, bm, bv = self.layers[k]
             m = h @ wm
@@ -308,13 +308,12 @@ class BayesRuntime:
             v = (h * h) @ wv
             v += bv
             np.sqrt(v, out=v)
-            vv = v.reshape(b, n, -1)
-            vv *= self.eps[k]
+            v *= self.eps[k]
             m += v
             h = m
             if k < last:
                 np.maximum(h, 0.0, out=h)
-        return h.reshape(b, n, -1)
+        return h
 
     def forward_torch(self, y: torch.Tensor) -> torch.Tensor:
         """The same pass in torch (float32); used to compare backends in the benchmark."""

@@ -378,6 +378,10 @@ class BatchController:
         if missing:
             raise ConfigError(f"no controller given for row tag(s) {missing}")
 
+    def select(self, rows: IntArray) -> BatchController:
+        """The controller of the rows ``rows`` (in that order)."""
+        return BatchController(tuple(self.names[int(i)] for i in rows), self.controllers, self.name)
+
     def _rows(self) -> dict[str, np.ndarray]:
         tags = np.asarray(self.names, dtype=object)
         return {n: np.flatnonzero(tags == n) for n in dict.fromkeys(self.names)}

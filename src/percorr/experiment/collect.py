@@ -46,7 +46,7 @@ import numpy as np
 
 import percorr
 from percorr.contracts.dataset import PairDataset
-from percorr.control import BatchController, make_controller
+from percorr.control import BatchController, make_controller, select_memory
 from percorr.control.longitudinal import rss_max_speed
 from percorr.errors import ConfigError
 from percorr.experiment.perceived import FilteredObserver
@@ -295,22 +295,32 @@ def _controller(plans: Sequence[ScenePlan]) -> BatchController:
     return BatchController(names=tags, controllers=ctrls)
 
 
+def _normals(gens: Sequence[np.random.Generator]) -> FloatArray:
+    """One standard normal draw from each scene's own generator: ``(len(gens),)``."""
+    return np.array([float(g.standard_normal()) for g in gens])
+
+
 def _ou_step(
-    z: FloatArray, std: float, a: FloatArray | float, rng: np.random.Generator
+    z: FloatArray, std: float, a: FloatArray | float, gens: Sequence[np.random.Generator]
 ) -> FloatArray:
-    """One Ornstein-Uhlenbeck step with decay factor ``a = exp(-step / correlation)``."""
+    """One Ornstein-Uhlenbeck step with decay factor ``a = exp(-step / correlation)``, each
+    scene's noise from its own generator."""
     a_arr = np.asarray(a, dtype=np.float64)
-    noise = rng.standard_normal(z.shape)
+    noise = _normals(gens)
     return np.asarray(a_arr * z + std * np.sqrt(1.0 - a_arr * a_arr) * noise)
 
 
 def _next_bias(
-    bias: FloatArray, x: FloatArray, dt: float, config: CollectConfig, rng: np.random.Generator
+    bias: FloatArray,
+    x: FloatArray,
+    dt: float,
+    config: CollectConfig,
+    gens: Sequence[np.random.Generator],
 ) -> FloatArray:
     """Advance the lateral bias by the distance driven; cut it back where the car is already
     more than ``guard`` off-centre on the side the bias pushes it to (bias b drives d_L to -b)."""
     a = np.exp(-np.maximum(x[:, V_E], 0.0) * dt / config.bias_length)
-    new = _ou_step(bias, config.bias_std, a, rng)
+    new = _ou_step(bias, config.bias_std, a, gens)
     outward = -np.sign(new) * x[:, D_L] > config.guard
     new = np.where(outward, 0.5 * new, new)
     return np.asarray(np.clip(new, -config.bias_max, config.bias_max))
@@ -370,30 +380,47 @@ def collect_run(
     world.reset(int(seed))
     h.reset(b)
     memory = ctrl.init_memory(b, world.set_speed)
-    bias = np.clip(config.bias_std * rng.standard_normal(b), -config.bias_max, config.bias_max)
-    steer = config.steer_std * rng.standard_normal(b)
+    # each scene's excitation from a stream of its own (the run's seed and the scene's content)
+    gens = [make_rng(np.random.SeedSequence([int(seed), 0xE8C17E, *k])) for k in world.keys]
+    bias = np.clip(config.bias_std * _normals(gens), -config.bias_max, config.bias_max)
+    steer = config.steer_std * _normals(gens)
     xs = np.zeros((n_steps, b, len(STATE_NAMES)))
     ys = np.zeros((n_steps, b, len(FILTERED_Y_COLUMNS) if lane_filter else 3))
     valid = np.zeros((n_steps, b), dtype=bool)
+    active = np.flatnonzero(world.outcome == RUNNING)  # an ended scene leaves the batch
+    h.select(active)
+    ctrl = ctrl.select(active)
+    memory = select_memory(memory, active)
+    decay = math.exp(-dt / config.steer_tau)
     with Progress(n_steps, f"collect {b} scenes", enabled=progress) as bar:
         for t in range(n_steps):
-            if world.all_done:
+            if active.size == 0:
                 break
-            valid[t] = world.outcome == RUNNING
+            valid[t, active] = True
             x = world.x
             xs[t] = x
-            y_t, _ = h.observe(world, False)  # h on this step's frame, as in the loop
-            ys[t] = h.features if isinstance(h, FilteredObserver) else y_t
-            seen = perfect_observer(x)
-            seen[:, Y_D_L] += bias
-            u, memory = ctrl.act(seen, world.ego_speed, memory, dt)
-            u[:, STEER] = np.clip(u[:, STEER] + steer, -1.0, 1.0)
+            view = world.view(active)
+            y_t, _ = h.observe(view, False)  # h on this step's frame, as in the loop
+            ys[t, active] = h.features if isinstance(h, FilteredObserver) else y_t
+            seen = perfect_observer(x[active])
+            seen[:, Y_D_L] += bias[active]
+            u_a, memory = ctrl.act(seen, view.ego_speed, memory, dt)
+            u_a[:, STEER] = np.clip(u_a[:, STEER] + steer[active], -1.0, 1.0)
             if isinstance(h, FilteredObserver):
-                h.after_control(u, memory, dt)
+                h.after_control(u_a, memory, dt)
+            u = np.zeros((b, 3))
+            u[active] = u_a
             world.step(u)
-            bias = _next_bias(bias, world.x, dt, config, rng)
-            steer = _ou_step(steer, config.steer_std, math.exp(-dt / config.steer_tau), rng)
-            bar.update(t + 1, f"{int(valid[t].sum())} running")
+            mine = [gens[i] for i in active]
+            bias[active] = _next_bias(bias[active], world.x[active], dt, config, mine)
+            steer[active] = _ou_step(steer[active], config.steer_std, decay, mine)
+            still = np.flatnonzero(~world.done[active])
+            if still.size < active.size:
+                h.select(still)
+                ctrl = ctrl.select(still)
+                memory = select_memory(memory, still)
+                active = active[still]
+            bar.update(t + 1, f"{active.size} running")
 
     # Valid steps, scene by scene in time order; then an even subsample.
     scene_idx, step_idx = np.nonzero(valid.T)

@@ -49,8 +49,8 @@ from percorr.runtime.monitor import ConsistencyMonitor
 from percorr.runtime.pipeline import AccContext, CorrectionPipeline, PipelineStep
 from percorr.runtime.value import ValueCorrector
 from percorr.sim.camera import Frame
-from percorr.sim.world import World
-from percorr.types import D_F, D_L, STATE_DIM, STATE_NAMES, THETA, V_E, FloatArray
+from percorr.sim.world import World, WorldView
+from percorr.types import D_F, D_L, STATE_DIM, STATE_NAMES, THETA, V_E, FloatArray, IntArray
 
 __all__ = ["SET_COLUMNS", "CorrectedObserver", "Perception", "full_box", "monitor_record"]
 
@@ -124,7 +124,18 @@ class CorrectedObserver(PerceptionView):
             self.environment.reset(batch)
         self.pipeline.reset(batch)
 
-    def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        self.perception.select(rows)
+        self.known.select(rows)
+        self.pipeline.select(rows)
+        if self.environment is not None:
+            self.environment.select(rows)
+        self._record = {}
+
+    def observe(
+        self, world: World | WorldView, need_frame: bool
+    ) -> tuple[FloatArray, Frame | None]:
         y, frame = self.perception.observe(world, need_frame)
         if self.known.batch != y.shape[0]:
             self.reset(y.shape[0])

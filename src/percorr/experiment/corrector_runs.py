@@ -27,7 +27,7 @@ from percorr.experiment.evaluate import (
     write_results_csv,
 )
 from percorr.experiment.loops import CORRECTORS, make_corrected_loop
-from percorr.experiment.runner import EpisodeLog
+from percorr.experiment.runner import EpisodeLog, log_scenes
 from percorr.runtime.monitor import MonitorConfig
 from percorr.runtime.robust import RobustConfig
 from percorr.sim.scenario import Scenario
@@ -82,6 +82,7 @@ def corrector_label(choice: str, monitor: bool = False, contract: str | None = N
 # ---------------------------------------------------------------------------------------------
 MONITOR_COLUMNS = (
     "scenario",
+    "seed",
     "weather",
     "corrector",
     "monitor",
@@ -97,7 +98,11 @@ MONITOR_COLUMNS = (
 
 
 def monitor_rows(
-    scenarios: Sequence[Scenario], log: EpisodeLog, choice: str, monitor: bool
+    scenarios: Sequence[Scenario],
+    log: EpisodeLog,
+    choice: str,
+    monitor: bool,
+    seeds: Sequence[int] | None = None,
 ) -> list[dict[str, Any]]:
     """Per-scenario monitor and safe-action rates from a corrected run's log.
 
@@ -112,6 +117,7 @@ def monitor_rows(
         n = int(run.sum())
         row: dict[str, Any] = {
             "scenario": sc.name,
+            "seed": 0 if seeds is None else int(seeds[i]),
             "weather": sc.weather,
             "corrector": choice,
             "monitor": monitor,
@@ -162,12 +168,15 @@ def run_corrector(
     progress: bool = True,
     robust: RobustConfig = RobustConfig(),
     label: str | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> tuple[list[ScenarioResult], Path]:
     """Evaluate ``scenarios`` (default: the 54-scenario grid) with one corrector choice.
 
     Writes ``out/evaluate/<label>/results.csv``, ``traces.npz`` and ``corrector.csv``
     (``label`` defaults to :func:`corrector_label`); returns the rows and the path of
     ``results.csv``. ``contract`` is a ``.pt`` file or a shipped name (default: ``default``).
+    ``seeds``: every scenario with each of these seeds in one batch (rows per scenario and
+    seed; the traces are the first seed's); by default once with ``seed``.
     """
     from percorr.experiment.grid import scenario_grid
     from percorr.experiment.observers import DEFAULT_CONTRACT, load_contract_spec
@@ -180,48 +189,69 @@ def run_corrector(
     loop = make_corrected_loop(choice, ppc, monitor=monitor, robust=robust)
     label = label or corrector_label(choice, bool(monitor), spec)
     loop.observer.name = label
+    run_seeds = [int(seed)] if seeds is None else [int(s) for s in seeds]
     total = int(max(s.timeout for s in chosen) / 0.05)
-    with Progress(total, f"evaluate [{label}] {len(chosen)} scenarios", enabled=progress) as bar:
+    what = f"evaluate [{label}] {len(chosen)} scenarios" + (
+        f" x {len(run_seeds)} seeds" if len(run_seeds) > 1 else ""
+    )
+    with Progress(total, what, enabled=progress) as bar:
         rows, log = evaluate(
             chosen,
             loop.observer,
             loop.make_controller,
-            seed=seed,
             on_step=lambda i, n: bar.update(i, f"{n} running"),
+            seeds=run_seeds,
         )
     folder = out / "evaluate" / label
     path = write_results_csv(rows, folder / "results.csv")
-    save_trace(log, [s.name for s in chosen], folder / "traces.npz")
+    save_trace(
+        log_scenes(log, slice(0, len(chosen))), [s.name for s in chosen], folder / "traces.npz"
+    )
+    batch = [sc for _ in run_seeds for sc in chosen]
+    per_scene = [s for s in run_seeds for _ in chosen]
     write_csv(
-        monitor_rows(chosen, log, choice, bool(monitor)), MONITOR_COLUMNS, folder / "corrector.csv"
+        monitor_rows(batch, log, choice, bool(monitor), per_scene),
+        MONITOR_COLUMNS,
+        folder / "corrector.csv",
     )
     return rows, path
 
 
 def ensure_reference_runs(
-    out: Path, scenarios: Sequence[Scenario], seed: int = 0, progress: bool = True
+    out: Path,
+    scenarios: Sequence[Scenario],
+    seed: int = 0,
+    progress: bool = True,
+    seeds: Sequence[int] | None = None,
 ) -> None:
-    """Run ``perfect`` and ``learned`` on ``scenarios`` into ``out/evaluate/`` unless results for
-    exactly these scenarios are there already (the comparison needs both)."""
+    """Run ``perfect`` (once, h* draws no noise) and ``learned`` (with every seed) on
+    ``scenarios`` into ``out/evaluate/`` unless results for exactly these scenarios and seeds
+    are there already (the comparison needs both)."""
     from percorr.experiment.evaluate import evaluate_batch
     from percorr.experiment.observers import make_observer
 
-    names = [s.name for s in scenarios]
-    for obs in ("perfect", "learned"):
+    run_seeds = [int(seed)] if seeds is None else [int(s) for s in seeds]
+    for obs, wanted in (("perfect", run_seeds[:1]), ("learned", run_seeds)):
+        keys = [(s.name, k) for k in wanted for s in scenarios]
         path = out / "evaluate" / obs / "results.csv"
-        if path.is_file() and [r.scenario for r in read_results(path)] == names:
+        if path.is_file() and [(r.scenario, r.seed) for r in read_results(path)] == keys:
             continue
-        rows = evaluate_batch(scenarios, make_observer(obs), seed=seed, progress=progress)
+        rows = evaluate_batch(scenarios, make_observer(obs), progress=progress, seeds=wanted)
         write_results_csv(rows, path)
 
 
 COMPARISON_COLUMNS = (
     "corrector",
     "scenarios",
+    "seeds",
     "unsafe_with_h",
     "recovered",
+    "recovered_low",
+    "recovered_high",
     "regressions",
+    "regressions_max",
     "safe_corrected",
+    "vs_first",
     "mean_time_increase_pct",
     "w6_time_increase_pct",
     "fallback_rate",
@@ -240,18 +270,35 @@ def corrector_comparison(out: Path, labels: Sequence[str]) -> list[dict[str, Any
     """One row per corrected run ``evaluate/<label>`` against ``evaluate/perfect`` and
     ``evaluate/learned``: recovered, regressions, time increases, fallback/monitor rates.
 
-    ``w6_time_increase_pct`` is the mean over the clear-weather (W6) scenarios of the corrected
-    time to finish over h*'s (NaN if one of them did not finish).
+    Counts are means over the runs' seeds (``recovered_low``/``_high``: the 95 % interval of
+    the mean; ``regressions_max``: the most regressions in one seed), time increases the
+    mean over seeds; ``vs_first``: McNemar's exact test against the first label on the same
+    (scenario, seed) pairs, as ``+a -b p=...`` (a pairs finished safely only by this one, b
+    only by the first). ``w6_time_increase_pct`` is the mean over the clear-weather (W6)
+    scenarios of the first seed of the corrected time to finish over h*'s (NaN if one of
+    them did not finish).
     """
+    from percorr.experiment.over_seeds import paired
     from percorr.experiment.tables import compare, summary
 
     ev = out / "evaluate"
     perfect = read_results(ev / "perfect" / "results.csv")
     learned = read_results(ev / "learned" / "results.csv")
     table = []
+    first: list[ScenarioResult] = []
     for label in labels:
-        rows = compare(perfect, learned, read_results(ev / label / "results.csv"))
+        corrected = read_results(ev / label / "results.csv")
+        rows = compare(perfect, learned, corrected)
         s = summary(rows)
+        over = s["over_seeds"]
+        if not first:
+            first = corrected
+            vs_first = "–"
+        else:
+            t = paired(corrected, first)
+            vs_first = f"+{t['a_only']} -{t['b_only']} p={t['p_value']:.2g}"
+        w6_seed = over["seeds"][0]
+        rows = [c for c in rows if c.seed == w6_seed]
         w6 = [c.time_increase_pct for c in rows if c.perfect.weather == "W6"]
         extra_path = ev / label / "corrector.csv"
         extra = (
@@ -266,11 +313,16 @@ def corrector_comparison(out: Path, labels: Sequence[str]) -> list[dict[str, Any
             {
                 "corrector": label,
                 "scenarios": s["scenarios"],
-                "unsafe_with_h": s["unsafe_with_h"],
-                "recovered": s["recovered"],
-                "regressions": s["regressions"],
-                "safe_corrected": s["safe_corrected"],
-                "mean_time_increase_pct": s["mean_time_increase_pct"],
+                "seeds": len(over["seeds"]),
+                "unsafe_with_h": over["unsafe_with_h"]["mean"],
+                "recovered": over["recovered"]["mean"],
+                "recovered_low": over["recovered"]["low"],
+                "recovered_high": over["recovered"]["high"],
+                "regressions": over["regressions"]["mean"],
+                "regressions_max": over["regressions_max"],
+                "safe_corrected": over["safe_corrected"]["mean"],
+                "vs_first": vs_first,
+                "mean_time_increase_pct": over["mean_time_increase_pct"]["mean"],
                 "w6_time_increase_pct": _mean(w6)
                 if all(not math.isnan(v) for v in w6)
                 else math.nan,

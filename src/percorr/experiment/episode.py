@@ -28,8 +28,8 @@ from percorr.experiment.observers import make_loop
 from percorr.experiment.runner import EpisodeLog, Observer, run_closed_loop
 from percorr.sim.camera import Frame
 from percorr.sim.weather import Weather
-from percorr.sim.world import World
-from percorr.types import FloatArray
+from percorr.sim.world import World, WorldView
+from percorr.types import FloatArray, IntArray
 from percorr.util.progress import Progress
 
 __all__ = ["EpisodeFiles", "Recorder", "run_episode_files", "write_episode_files"]
@@ -114,16 +114,28 @@ class Recorder:
         self.images = []
         self._pending = None
 
-    def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
-        i = self.scene
-        keep = self._step % self.every == 0 and not bool(world.done[i])
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` of the current ones (the filmed one may leave)."""
+        select = getattr(self.inner, "select", None)
+        if select is not None:
+            select(rows)
+
+    def observe(
+        self, world: World | WorldView, need_frame: bool
+    ) -> tuple[FloatArray, Frame | None]:
+        # the filmed scene's place among the scenes still running (a view of the world)
+        if isinstance(world, WorldView):
+            here = np.flatnonzero(world.rows == self.scene).tolist()
+        else:
+            here = [] if bool(world.done[self.scene]) else [self.scene]
+        keep = self._step % self.every == 0 and bool(here)
         self._step += 1
         y, frame = self.inner.observe(world, keep or need_frame)
         if keep:
-            self._draw(world, frame, i)
+            self._draw(world, frame, int(here[0]))
         return y, frame
 
-    def _draw(self, world: World, frame: Frame | None, i: int) -> None:
+    def _draw(self, world: World | WorldView, frame: Frame | None, i: int) -> None:
         """Keep the frame of the filmed scene, at row ``i`` of this step."""
         if frame is None:
             frame = world.render()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from percorr.errors import ConfigError
 from percorr.experiment.runner import EpisodeLog, Observer, run_closed_loop
 from percorr.sim.scenario import Scenario
 from percorr.sim.world import FINISHED, OUTCOMES, World
@@ -44,6 +45,7 @@ RESULT_COLUMNS = (
     "weather",
     "controller",
     "observer",
+    "seed",
     "safe",
     "finished",
     "violation",
@@ -77,6 +79,7 @@ class ScenarioResult:
     weather: str
     controller: str
     observer: str
+    seed: int  # the run's seed (the scene's random streams come from it and its content)
     safe: bool  # no collision and no lane departure
     finished: bool  # crossed the finish line safely
     violation: str  # none, collision, lane_departure or timeout
@@ -136,9 +139,14 @@ def set_diagnostics(log: EpisodeLog, i: int) -> dict[str, float]:
 
 
 def results_from_log(
-    scenarios: Sequence[Scenario], log: EpisodeLog, observer: str
+    scenarios: Sequence[Scenario],
+    log: EpisodeLog,
+    observer: str,
+    seeds: Sequence[int] | int = 0,
 ) -> list[ScenarioResult]:
-    """Per-scenario metrics from a batched run (with :func:`set_diagnostics` where they apply)."""
+    """Per-scene metrics from a batched run (with :func:`set_diagnostics` where they apply);
+    ``seeds``: the run's seed, or each scene's."""
+    per_scene = [int(seeds)] * len(scenarios) if isinstance(seeds, int) else list(seeds)
     rows = []
     alive = np.concatenate([np.ones((1, log.outcome.size), dtype=bool), log.running], axis=0)
     for i, sc in enumerate(scenarios):
@@ -156,6 +164,7 @@ def results_from_log(
                 weather=sc.weather,
                 controller=sc.controller,
                 observer=observer,
+                seed=per_scene[i],
                 safe=violation not in ("collision", "lane_departure"),
                 finished=finished,
                 violation=violation,
@@ -178,12 +187,24 @@ def evaluate(
     seed: int = 0,
     on_step: Callable[[int, int], None] | None = None,
     world: World | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> tuple[list[ScenarioResult], EpisodeLog]:
-    """Run all ``scenarios`` as one batch with ``observer``; returns rows and the raw log."""
-    world = world if world is not None else World(scenarios)
-    controller = make_controller(scenarios)
-    log = run_closed_loop(world, controller, observer, seed=seed, on_step=on_step)  # type: ignore[arg-type]
-    return results_from_log(scenarios, log, observer.name), log
+    """Run all ``scenarios`` as one batch with ``observer``; returns rows and the raw log.
+
+    ``seeds``: run every scenario with each of these seeds, all in one batch (the rows and the
+    log's scenes seed by seed, each in the scenarios' order); by default once with ``seed``. A
+    scene's run does not depend on its batch, so this is the same as one run per seed.
+    """
+    run_seeds = [int(seed)] if seeds is None else [int(s) for s in seeds]
+    batch = [sc for _ in run_seeds for sc in scenarios]
+    per_scene = [s for s in run_seeds for _ in scenarios]
+    if world is None:
+        world = World(batch)
+    elif len(world.scenarios) != len(batch):
+        raise ConfigError(f"the world has {len(world.scenarios)} scenes, the run {len(batch)}")
+    controller = make_controller(batch)
+    log = run_closed_loop(world, controller, observer, seed=per_scene, on_step=on_step)  # type: ignore[arg-type]
+    return results_from_log(batch, log, observer.name, per_scene), log
 
 
 def write_results_csv(rows: Sequence[ScenarioResult], path: str | Path) -> Path:
@@ -206,7 +227,7 @@ def read_results_csv(path: str | Path) -> list[dict[str, str]]:
 
 def read_results(path: str | Path) -> list[ScenarioResult]:
     """``results.csv`` back as :class:`ScenarioResult` rows (columns missing from older files
-    take their defaults)."""
+    take their defaults; a file without a ``seed`` column holds seed 0)."""
     types = {f.name: f.type for f in fields(ScenarioResult)}
     out = []
     for raw in read_results_csv(path):
@@ -223,6 +244,7 @@ def read_results(path: str | Path) -> list[ScenarioResult]:
                 kw[key] = float(text)
             else:
                 kw[key] = text
+        kw.setdefault("seed", 0)
         out.append(ScenarioResult(**kw))  # type: ignore[arg-type]
     return out
 
@@ -286,7 +308,19 @@ def safety_table(rows: Sequence[ScenarioResult]) -> str:
     it has one row per scenario, in the given order: scenario, track, weather, controller,
     outcome, so no scenario is hidden behind another. Tracks and weathers are shown by their own
     ``name`` (the one inside a TOML file, not the file's name); columns fit the longest entry.
+    Rows of several seeds: the table of the first seed, and a line per seed.
     """
+    seeds = list(dict.fromkeys(r.seed for r in rows))
+    if len(seeds) > 1:
+        first = safety_table([r for r in rows if r.seed == seeds[0]]).splitlines()
+        counts = [sum(r.safe and r.finished for r in rows if r.seed == s) for s in seeds]
+        n = len(rows) // len(seeds)
+        lines = [f"seed {seeds[0]}:", *first]
+        lines += [
+            f"seed {s}: safe and finished {k}/{n}" for s, k in zip(seeds, counts, strict=True)
+        ]
+        lines.append(f"mean over {len(seeds)} seeds: {sum(counts) / len(seeds):.1f}/{n}")
+        return "\n".join(lines)
     tracks = _labels([r.track for r in rows], _track_label)
     weathers = _labels([r.weather for r in rows], _weather_label)
     ctrls = sorted({r.controller for r in rows})
@@ -325,8 +359,10 @@ def evaluate_batch_log(
     progress: bool = True,
     world: World | None = None,
     make_controller: Callable[[Sequence[Scenario]], object] | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> tuple[list[ScenarioResult], EpisodeLog]:
-    """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar.
+    """:func:`evaluate` with the scenarios' own controllers (C1-C3) and a progress bar
+    (``seeds`` as there).
 
     ``world``: a world built from ``scenarios`` to run in (to inspect it afterwards); by default
     a new one. ``make_controller``: the controllers that belong to ``observer`` if it is not a
@@ -336,7 +372,10 @@ def evaluate_batch_log(
     from percorr.util.progress import Progress
 
     total = int(max(s.timeout for s in scenarios) / 0.05)
-    label = f"evaluate [{observer.name}] {len(scenarios)} scenarios"
+    n_seeds = 1 if seeds is None else len(seeds)
+    label = f"evaluate [{observer.name}] {len(scenarios)} scenarios" + (
+        f" x {n_seeds} seeds" if n_seeds > 1 else ""
+    )
     with Progress(total, label, enabled=progress) as bar:
         return evaluate(
             scenarios,
@@ -347,6 +386,7 @@ def evaluate_batch_log(
             seed=seed,
             on_step=lambda i, n: bar.update(i, f"{n} running"),
             world=world,
+            seeds=seeds,
         )
 
 
@@ -356,8 +396,14 @@ def evaluate_batch(
     seed: int = 0,
     progress: bool = True,
     make_controller: Callable[[Sequence[Scenario]], object] | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> list[ScenarioResult]:
     """:func:`evaluate_batch_log` without the log."""
     return evaluate_batch_log(
-        scenarios, observer, seed=seed, progress=progress, make_controller=make_controller
+        scenarios,
+        observer,
+        seed=seed,
+        progress=progress,
+        make_controller=make_controller,
+        seeds=seeds,
     )[0]

@@ -56,7 +56,7 @@ from percorr.runtime.value import ValueCorrector
 from percorr.sim.camera import Frame
 from percorr.sim.scenario import Scenario
 from percorr.sim.vehicle import Chassis
-from percorr.sim.world import World
+from percorr.sim.world import World, WorldView
 from percorr.types import (
     D_F,
     D_L,
@@ -68,6 +68,7 @@ from percorr.types import (
     Y_D_F,
     BoolArray,
     FloatArray,
+    IntArray,
     observation_from_state,
 )
 
@@ -125,7 +126,22 @@ class RobustObserver(PerceptionView):
         if self.monitor is not None:
             self.monitor.reset(batch)
 
-    def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        self.perception.select(rows)
+        self.known.select(rows)
+        if self.monitor is not None:
+            self.monitor.select(rows)  # and its tracker, the corrector's
+        else:
+            self.tracker.select(rows)
+        self._v_e = self._v_e[rows] if self._v_e.shape[0] else self._v_e
+        self._record = {}
+        self.shared.candidates = self.shared.choice = None
+        self.shared.lead_speed = self.shared.fallback_rows = None
+
+    def observe(
+        self, world: World | WorldView, need_frame: bool
+    ) -> tuple[FloatArray, Frame | None]:
         y, frame = self.perception.observe(world, need_frame)
         b = y.shape[0]
         if self.known.batch != b:
@@ -220,6 +236,10 @@ class RobustController:
     def names(self) -> tuple[str, ...]:
         return self.base.names
 
+    def select(self, rows: IntArray) -> RobustController:
+        """The controller of the scenes ``rows`` (in that order)."""
+        return RobustController(self.base.select(rows), self.corrector, self.shared, self.policy)
+
     def init_memory(
         self, batch: int, set_speed: float | FloatArray | None = None
     ) -> ControllerMemory:
@@ -272,6 +292,10 @@ class FallbackController:
     @property
     def names(self) -> tuple[str, ...]:
         return self.base.names
+
+    def select(self, rows: IntArray) -> FallbackController:
+        """The controller of the scenes ``rows`` (in that order)."""
+        return FallbackController(self.base.select(rows), self.monitor, self.policy)
 
     def init_memory(
         self, batch: int, set_speed: float | FloatArray | None = None

@@ -19,8 +19,8 @@ from percorr.perception import LearnedObserver
 from percorr.runtime.lane_filter import LaneFilter, LaneFilterConfig, uses_lane_filter
 from percorr.sim.camera import Frame
 from percorr.sim.vehicle import Chassis
-from percorr.sim.world import World
-from percorr.types import FloatArray
+from percorr.sim.world import World, WorldView
+from percorr.types import FloatArray, IntArray
 
 __all__ = ["FilteredObserver", "PerceptionView", "perception_for"]
 
@@ -95,7 +95,16 @@ class FilteredObserver(PerceptionView):
         self.lane_filter.reset(batch)
         self._raw = np.zeros((batch, 3))
 
-    def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        self.perception.select(rows)
+        self.lane_filter.select(rows)
+        self._raw = self._raw[rows]
+        self.features = self.features[rows] if self.features.shape[0] else self.features
+
+    def observe(
+        self, world: World | WorldView, need_frame: bool
+    ) -> tuple[FloatArray, Frame | None]:
         y, frame = self.perception.observe(world, need_frame)
         self._raw = y
         result = getattr(self.perception, "last_result", None)

@@ -22,6 +22,7 @@ from percorr.sim.world import World
 __all__ = [
     "EXTRA_CORRECTORS",
     "REPRODUCE_CONTRACTS",
+    "SEEDS",
     "reproduce",
     "summary_lines",
     "write_contact_sheet",
@@ -30,6 +31,8 @@ __all__ = [
 # The contracts whose corrected runs ``reproduce`` reports: the shipped default first (its tables
 # are Tables I-II), then the paper-preset BNN fitted the same way.
 REPRODUCE_CONTRACTS = ("default", "paper_bnn")
+# Seeds of the runs with h and with h corrected (the headlines are means over them).
+SEEDS = 5
 
 
 def write_contact_sheet(
@@ -99,6 +102,7 @@ def _evaluate_grid(
     film: str | None = None,
     environment: bool = False,
     progress: bool = True,
+    seeds: Sequence[int] | None = None,
 ) -> Iterator[str]:
     from percorr.experiment.stages import run_observer
 
@@ -110,6 +114,7 @@ def _evaluate_grid(
         film=film,
         environment=environment,
         progress=progress,
+        seeds=seeds,
     )
     label = f"{observer} observer" + (f" (contract {contract})" if contract else "")
     yield f"== 54 scenarios with the {label}"
@@ -153,24 +158,27 @@ def _perfect_run(out: Path, seed: int, progress: bool) -> Iterator[str]:
     yield from _evaluate_grid("perfect", out, seed, film="T1-W3-C1", progress=progress)
 
 
-def _learned_run(out: Path, seed: int, progress: bool) -> Iterator[str]:
-    """The 54 scenarios with h, T1-W2-C1 filmed."""
-    yield from _evaluate_grid("learned", out, seed, film="T1-W2-C1", progress=progress)
+def _learned_run(out: Path, seeds: Sequence[int], progress: bool) -> Iterator[str]:
+    """The 54 scenarios with h over ``seeds``, T1-W2-C1 filmed (the first seed's run)."""
+    yield from _evaluate_grid(
+        "learned", out, seeds[0], film="T1-W2-C1", progress=progress, seeds=seeds
+    )
 
 
-def _corrected_run(out: Path, seed: int, contract: str, main: bool) -> Iterator[str]:
-    """The 54 scenarios corrected with ``contract``; the main contract's run is filmed,
-    records the environment inference and shows a progress bar."""
+def _corrected_run(out: Path, seeds: Sequence[int], contract: str, main: bool) -> Iterator[str]:
+    """The 54 scenarios corrected with ``contract`` over ``seeds``; the main contract's run is
+    filmed (the first seed's), records the environment inference and shows a progress bar."""
     from percorr.experiment.stages import FIG3_SCENARIO
 
     yield from _evaluate_grid(
         "corrected",
         out,
-        seed,
+        seeds[0],
         contract=contract,
         film=FIG3_SCENARIO if main else None,
         environment=main,
         progress=main,
+        seeds=seeds,
     )
 
 
@@ -272,7 +280,21 @@ def _correctors(out: Path, seed: int) -> Iterator[str]:
 
 def summary_lines(s: dict[str, Any]) -> Iterator[str]:
     """The printed summary: ours beside the paper's."""
+    from percorr.experiment.over_seeds import interval_text
+
     p = s["paper"]
+    over = s.get("over_seeds", {})
+    if len(over.get("seeds", [])) > 1:
+        n = len(over["seeds"])
+        yield (
+            f"over {n} seeds (mean [95% interval]): unsafe with h "
+            f"{interval_text(over['unsafe_with_h'])}/{s['scenarios']}; recovered "
+            f"{interval_text(over['recovered'])} (paper {p['recovered']}); regressions "
+            f"{interval_text(over['regressions'])}, at most {over['regressions_max']} in one "
+            f"seed; time increase of the recovered "
+            f"{interval_text(over['mean_time_increase_pct'])} %"
+        )
+        yield f"seed {over['seeds'][0]} alone:"
     yield (
         f"unsafe with h: {s['unsafe_with_h']}/{s['scenarios']} (paper {p['unsafe_with_h']}); "
         f"recovered by correction: {s['recovered']}/{s['unsafe_with_h']} "
@@ -300,7 +322,19 @@ def summary_lines(s: dict[str, Any]) -> Iterator[str]:
         yield (
             f"with contract {c}: recovered {other['recovered']}/{other['unsafe_with_h']}, "
             f"regressions {other['regressions']}"
+            + (
+                f"; over seeds recovered {interval_text(other['over_seeds']['recovered'])}"
+                if len(other.get("over_seeds", {}).get("seeds", [])) > 1
+                else ""
+            )
         )
+        test = s.get("paired", {}).get(c)
+        if test:
+            yield (
+                f"paired on the same (scenario, seed) runs, {s.get('contract')} against {c}: "
+                f"{test['a_only']} finished safely with {s.get('contract')} only, "
+                f"{test['b_only']} with {c} only (McNemar exact p = {test['p_value']:.2g})"
+            )
 
 
 def _lines(stage: Callable[..., Iterator[str]], *args: Any) -> list[str]:
@@ -374,8 +408,12 @@ def reproduce(
     contracts: Sequence[str] = REPRODUCE_CONTRACTS,
     correctors: bool = False,
     jobs: int = 2,
+    seeds: Sequence[int] | None = None,
 ) -> Iterator[str]:
     """Run the stages and yield report lines as they finish.
+
+    ``seeds``: the seeds of the runs with h and with h corrected (default: :data:`SEEDS`
+    seeds from ``seed`` on); h* draws no noise and runs once, with ``seed``.
 
     With ``jobs = 2`` (the default) this process runs the contact sheets, the 54 scenarios
     corrected with the main contract and the accuracy report of h, while a second one runs the
@@ -388,20 +426,21 @@ def reproduce(
     scenarios; it is off by default because those runs take several minutes each.
     """
     out.mkdir(parents=True, exist_ok=True)
+    run_seeds = list(seeds) if seeds is not None else [seed + k for k in range(SEEDS)]
     run_contracts = learned and bool(contracts)
     with _SideStages(jobs) as side:
         # The side process: everything but the main corrected run and the accuracy report
         # (which come to about as much time as these), in turn, without progress bars.
         show = side.inline
         if learned:
-            side.lines(_learned_run, out, seed, show)
+            side.lines(_learned_run, out, run_seeds, show)
         side.lines(_perfect_run, out, seed, show)
         if invariant:
             side.lines(_invariant_set, out, seed)
         if run_contracts:
             test_sets = side.submit(_test_weather_sets, out)
             for c in contracts[1:]:
-                side.lines(_corrected_run, out, seed, c, False)
+                side.lines(_corrected_run, out, run_seeds, c, False)
         sheet = write_contact_sheet(
             list(GRID_TRACKS), list(GRID_WEATHERS), out / "sheet.png", seed=seed
         )
@@ -417,7 +456,7 @@ def reproduce(
             yield f"wrote {sheet_h}"
         yield from side.ready()
         if run_contracts:
-            yield from _corrected_run(out, seed, contracts[0], True)
+            yield from _corrected_run(out, run_seeds, contracts[0], True)
             side.lines(_environment_stage, out, contracts[0])
         yield from side.ready()
         if learned:

@@ -32,6 +32,8 @@ from percorr.experiment.evaluate import (
 )
 from percorr.experiment.grid import scenario_grid
 from percorr.experiment.observers import DEFAULT_CONTRACT, make_observer
+from percorr.experiment.over_seeds import paired
+from percorr.experiment.runner import log_scenes
 from percorr.experiment.tables import compare, summary, table1, table2, write_table
 from percorr.experiment.traces import load_trace, save_trace
 from percorr.util.files import write_json
@@ -141,8 +143,13 @@ def run_observer(
     progress: bool = True,
     film: str | None = None,
     environment: bool = False,
+    seeds: Sequence[int] | None = None,
 ) -> tuple[list[ScenarioResult], Path]:
     """Evaluate the 54 scenarios with ``observer``; write ``results.csv`` and ``traces.npz``.
+
+    ``seeds``: every scenario with each of these seeds, in one batch (``results.csv`` has a row
+    per scenario and seed; ``traces.npz`` and the film are the first seed's); by default once
+    with ``seed``.
 
     ``film``: a scenario whose run is also written as a GIF (with the corrected observer's
     lane-frame inset) and a top-down plot under ``out/episode``, from this very batch run, so
@@ -161,16 +168,18 @@ def run_observer(
 
         obs.environment = EnvironmentMonitor(load_environment_estimator(), 0.05)
     names = [s.name for s in scenarios]
+    run_seeds = [int(seed)] if seeds is None else [int(s) for s in seeds]
     recorder = Recorder(obs, every=6, scale=3, scene=names.index(film)) if film else None
-    world = World(scenarios)
+    world = World([sc for _ in run_seeds for sc in scenarios])
     rows, log = evaluate_batch_log(
-        scenarios, recorder or obs, seed=seed, progress=progress, world=world
+        scenarios, recorder or obs, progress=progress, world=world, seeds=run_seeds
     )
     folder = out / "evaluate" / label
     path = write_results_csv(rows, folder / "results.csv")
-    save_trace(log, names, folder / "traces.npz")
+    first = log_scenes(log, slice(0, len(scenarios)))
+    save_trace(first, names, folder / "traces.npz")
     if recorder is not None:
-        write_episode_files(world, log, recorder, recorder.scene, label, out / "episode")
+        write_episode_files(world, first, recorder, recorder.scene, label, out / "episode")
     return rows, path
 
 
@@ -196,6 +205,12 @@ def write_tables(
     main = dict(by_contract[contracts[0]])
     main["contract"] = contracts[0]
     main["by_contract"] = {c: s for c, s in by_contract.items() if c != contracts[0]}
+    # the other contracts against the main one, paired on the same (scenario, seed) runs
+    first = read_results(ev / corrected_label(contracts[0]) / "results.csv")
+    main["paired"] = {
+        c: paired(first, read_results(ev / corrected_label(c) / "results.csv"))
+        for c in contracts[1:]
+    }
     path = out / "summary.json"
     write_json(path, main, indent=2, sort_keys=True)
     return main
@@ -308,6 +323,51 @@ def _unrecovered_table(s: Mapping[str, Any]) -> tuple[list[str], list[list[str]]
     return header, body
 
 
+def _over_seeds_table(summaries: Mapping[str, Any]) -> Any:
+    """The headlines over seeds of every contract (``None`` for one seed)."""
+    from percorr.experiment.over_seeds import interval_text
+    from percorr.experiment.report import ReportTable
+
+    rows = []
+    for contract, s in summaries.items():
+        over = s.get("over_seeds", {})
+        if len(over.get("seeds", [])) < 2:
+            continue
+        per = over["per_seed"]
+        rows.append(
+            [
+                contract,
+                str(len(over["seeds"])),
+                interval_text(over["unsafe_with_h"]),
+                interval_text(over["recovered"]),
+                " ".join(str(int(per[str(k)]["recovered"])) for k in over["seeds"]),
+                interval_text(over["regressions"]),
+                str(int(over["regressions_max"])),
+                interval_text(over["mean_time_increase_pct"], 2),
+            ]
+        )
+    if not rows:
+        return None
+    header = [
+        "contract",
+        "seeds",
+        "unsafe with h",
+        "recovered",
+        "recovered per seed",
+        "regressions",
+        "most regressions in a seed",
+        "time increase of the recovered [%]",
+    ]
+    return ReportTable(
+        "Headlines over seeds",
+        header,
+        rows,
+        text="Means over the seeds with 95% Student-t intervals; every scene's random streams "
+        "come from the seed and the scene itself. Table I marks the first seed's runs and, "
+        "beside each mark, in how many seeds the run finished safely.",
+    )
+
+
 def write_html_report(
     out: Path, contracts: Sequence[str], figures: Sequence[tuple[Path, str]], seed: int = 0
 ) -> Path:
@@ -329,6 +389,9 @@ def write_html_report(
             text="✗: the corrected run did not finish safely.",
         ),
     ]
+    seeds_table = _over_seeds_table(summaries)
+    if seeds_table is not None:
+        tables.insert(0, seeds_table)
     if main["unrecovered"]:
         tables.append(
             ReportTable(

@@ -11,6 +11,13 @@
 
 Everything here reads :class:`~percorr.experiment.evaluate.ScenarioResult` rows (as written to
 and read back from ``results.csv``), so the tables can be rebuilt without rerunning.
+
+Runs of several seeds: rows are paired by ``(scenario, seed)`` (a perfect-observer run of one
+seed pairs with every seed: h* draws no noise). Table I shows the paper's ✓/✗ for the first
+seed and, beside it, in how many seeds the run finished safely; Table II and the summary's
+top-level numbers are the first seed's, and the summary's ``over_seeds`` holds the means over
+seeds with intervals and every scenario's recovery rate
+(:func:`~percorr.experiment.over_seeds.seed_summary`).
 """
 
 from __future__ import annotations
@@ -61,6 +68,10 @@ class Comparison:
         return self.perfect.scenario
 
     @property
+    def seed(self) -> int:
+        return self.corrected.seed
+
+    @property
     def time_increase_pct(self) -> float:
         """Percent increase of the corrected time to finish over ``h*``'s (NaN unless both)."""
         ok = self.corrected.finished and self.perfect.finished
@@ -74,16 +85,33 @@ def compare(
     learned: Sequence[ScenarioResult],
     corrected: Sequence[ScenarioResult],
 ) -> list[Comparison]:
-    """Pair the rows of the three runs by scenario name (the perfect run's order)."""
-    by_l = {r.scenario: r for r in learned}
-    by_c = {r.scenario: r for r in corrected}
-    missing = [r.scenario for r in perfect if r.scenario not in by_l or r.scenario not in by_c]
-    if missing or len(by_l) != len(perfect) or len(by_c) != len(perfect):
+    """Pair the rows of the three runs by scenario and seed, seed by seed in the corrected
+    run's order of seeds and the perfect run's order of scenarios. A perfect run of one seed
+    pairs with every seed."""
+    by_l = {(r.scenario, r.seed): r for r in learned}
+    by_c = {(r.scenario, r.seed): r for r in corrected}
+    by_p = {(r.scenario, r.seed): r for r in perfect}
+    names = list(dict.fromkeys(r.scenario for r in perfect))
+    seeds = list(dict.fromkeys(r.seed for r in corrected))
+    one_perfect = len(by_p) == len(names)
+    keys = [(n, s) for s in seeds for n in names]
+    missing = [
+        f"{n} (seed {s})"
+        for n, s in keys
+        if (n, s) not in by_l or (n, s) not in by_c or (not one_perfect and (n, s) not in by_p)
+    ]
+    if missing or len(by_l) != len(keys) or len(by_c) != len(keys):
         raise ConfigError(
-            "the three runs must cover the same scenarios"
+            "the three runs must cover the same scenarios and seeds"
             + (f"; missing: {', '.join(missing[:5])}" if missing else "")
         )
-    return [Comparison(r, by_l[r.scenario], by_c[r.scenario]) for r in perfect]
+    first = {r.scenario: r for r in perfect}
+    return [
+        Comparison(
+            by_p.get((n, s), first[n]) if not one_perfect else first[n], by_l[n, s], by_c[n, s]
+        )
+        for n, s in keys
+    ]
 
 
 def _grid(rows: Sequence[Comparison]) -> tuple[list[str], list[tuple[str, str]]]:
@@ -99,6 +127,11 @@ def _grid(rows: Sequence[Comparison]) -> tuple[list[str], list[tuple[str, str]]]
     return tracks, sorted(cells, key=lambda wc: (weathers.index(wc[0]), wc[1]))
 
 
+def _first_seed(rows: Sequence[Comparison]) -> list[Comparison]:
+    seeds = list(dict.fromkeys(c.seed for c in rows))
+    return [c for c in rows if c.seed == seeds[0]] if seeds else []
+
+
 def _lookup(rows: Sequence[Comparison]) -> dict[tuple[str, str, str], Comparison]:
     return {(c.perfect.track, c.perfect.weather, c.perfect.controller): c for c in rows}
 
@@ -108,24 +141,40 @@ def _mark(r: ScenarioResult) -> str:
 
 
 def table1(rows: Sequence[Comparison]) -> tuple[list[str], list[list[str]]]:
-    """Header and body of Table I (``-`` where a track/weather/controller cell has no run)."""
+    """Header and body of Table I (``-`` where a track/weather/controller cell has no run).
+
+    With several seeds every cell is the first seed's mark and, after it, the seeds in which
+    the run finished safely, e.g. ``✓ 4/5``."""
+    seeds = list(dict.fromkeys(c.seed for c in rows))
     tracks, cells = _grid(rows)
-    by = _lookup(rows)
+    by = _lookup(_first_seed(rows))
+    runs: dict[tuple[str, str, str], list[Comparison]] = {}
+    for c in rows:
+        runs.setdefault((c.perfect.track, c.perfect.weather, c.perfect.controller), []).append(c)
+
+    def cell(key: tuple[str, str, str], which: str) -> str:
+        mark = _mark(getattr(by[key], which))
+        if len(seeds) < 2:
+            return mark
+        ok = sum(getattr(c, which).safe and getattr(c, which).finished for c in runs[key])
+        return f"{mark} {ok}/{len(runs[key])}"
+
     header = ["weather", "controller"] + [f"{t} {k}" for t in tracks for k in ("h", "M^-1")]
     body = []
     for w, ctrl in cells:
         line = [w, ctrl]
         for t in tracks:
-            c = by.get((t, w, ctrl))
-            line += [_mark(c.learned), _mark(c.corrected)] if c else ["-", "-"]
+            key = (t, w, ctrl)
+            line += [cell(key, "learned"), cell(key, "corrected")] if key in by else ["-", "-"]
         body.append(line)
     return header, body
 
 
 def table2(rows: Sequence[Comparison]) -> tuple[list[str], list[list[str]]]:
-    """Header and body of Table II: ``+x.x%`` per scenario, ``✗`` where correction failed."""
+    """Header and body of Table II: ``+x.x%`` per scenario, ``✗`` where correction failed
+    (the first seed's runs)."""
     tracks, cells = _grid(rows)
-    by = _lookup(rows)
+    by = _lookup(_first_seed(rows))
     header = ["weather", "controller", *tracks]
     body = []
     for w, ctrl in cells:
@@ -153,8 +202,14 @@ def summary(
     """The experiment's headline numbers (see the module docstring), JSON-ready.
 
     ``conformance`` (optional) is merged in under ``"conformance"`` (e.g. the coverage of the
-    contract on data collected in the test weathers).
+    contract on data collected in the test weathers). The top-level numbers are the first
+    seed's; ``over_seeds`` summarises every seed
+    (:func:`~percorr.experiment.over_seeds.seed_summary`).
     """
+    from percorr.experiment.over_seeds import seed_summary
+
+    everything = rows
+    rows = _first_seed(rows)
 
     def good(r: ScenarioResult) -> bool:
         return r.safe and r.finished
@@ -213,6 +268,7 @@ def summary(
         "set_miss_last_1s_unrecovered": _mean([c.corrected.set_miss_last_1s for c in unrec_rows]),
         "set_miss_last_1s_recovered": _mean([c.corrected.set_miss_last_1s for c in recovered]),
         "paper": dict(PAPER_SUMMARY),
+        "over_seeds": seed_summary(everything),
     }
     if conformance is not None:
         out["conformance"] = dict(conformance)

@@ -220,7 +220,7 @@ def iter_frames(
         world.lead_braking = braking
         if renderer is None:
             renderer = world.renderer
-        frame = renderer.render(world.scene(), world.rng)
+        frame = renderer.render(world.scene(), world.rngs)
         x = world.x
         y = np.stack([x[:, THETA], x[:, D_L], x[:, D_F]], axis=1)
         yield frame, y, w_idx

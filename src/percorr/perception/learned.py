@@ -20,9 +20,10 @@ Example::
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import torch
@@ -38,10 +39,11 @@ from percorr.perception.geometry import (
 )
 from percorr.perception.lanes import lane_points
 from percorr.perception.networks import LANE_STRIDE, FusedPerceptionNet, PerceptionNet
+from percorr.perception.onnx_runtime import OnnxNetworks
 from percorr.perception.weights import load_weights
 from percorr.sim.camera import CameraConfig, Frame
-from percorr.sim.world import World
-from percorr.types import OBS_DIM, Y_D_F, Y_D_L, Y_THETA, BoolArray, FloatArray
+from percorr.sim.world import World, WorldView
+from percorr.types import OBS_DIM, Y_D_F, Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
 
 __all__ = ["LearnedObserver", "LearnedPerception", "PerceptionResult"]
 
@@ -67,11 +69,11 @@ class PerceptionResult:
 class LearnedPerception:
     """Networks + geometry for one camera. Build with :meth:`from_weights` or from a network.
 
-    ``threads``: torch CPU threads for the forward pass (set for the call, then restored);
-    ``None`` uses torch's current setting. The default, one thread, is the robust choice: the
-    networks are small, and torch's thread pool slows down several times over when its threads
-    compete with other work for the cores (measured: 54 frames in 71 ms on one thread against
-    383 ms on two, on a busy 2-core machine).
+    The networks run in ONNX Runtime (:mod:`percorr.perception.onnx_runtime`), so a frame's
+    outputs do not depend on the frames beside it. ``threads``: its intra-op threads (the
+    outputs are the same for any number; ``None`` means one). One is the robust choice on a
+    shared machine: the networks are small, and a thread pool slows down several times over
+    when its threads compete with other work for the cores.
     """
 
     def __init__(
@@ -94,6 +96,7 @@ class LearnedPerception:
             )
         self.net = net.eval()
         self._infer = FusedPerceptionNet(net).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        self._onnx = OnnxNetworks(self._infer, cfg.height, cfg.width, threads or 1)
         self.detector = detector if detector is not None else DetectorParams()
         self.geometry = geometry if geometry is not None else GeometryParams()
         self.meta: dict[str, Any] = {}
@@ -120,34 +123,40 @@ class LearnedPerception:
         out.meta = meta
         return out
 
+    @property
+    def fused(self) -> FusedPerceptionNet:
+        """The inference copy of the network that :meth:`run_networks` runs."""
+        return self._infer
+
     def run_networks(self, rgb: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw network outputs for ``rgb (B, H, W, 3) uint8``: ``det (B, 5, h8, w8)`` and lane
-        probabilities ``(B, 2, H/2, W/2)`` of the left and right boundary."""
+        probabilities ``(B, 2, H/2, W/2)`` of the left and right boundary, each frame's the
+        same whatever the batch (ONNX Runtime, :mod:`percorr.perception.onnx_runtime`)."""
         img = np.asarray(rgb)
         if img.ndim != 4 or img.shape[1:] != (self.camera.height, self.camera.width, 3):
             raise ConfigError(
                 f"images must be (B, {self.camera.height}, {self.camera.width}, 3), got {img.shape}"
             )
-        before = torch.get_num_threads()
-        switch = self.threads is not None and self.threads != before
-        if switch:
-            torch.set_num_threads(int(self.threads))  # type: ignore[arg-type]
-        try:
-            with torch.inference_mode():
-                det, lane = self._infer(torch.from_numpy(np.ascontiguousarray(img)))
-                prob = torch.softmax(lane, dim=1)[:, 1:]
-        finally:
-            if switch:
-                torch.set_num_threads(before)
-        return det, prob
+        if img.dtype != np.uint8:
+            raise ConfigError(f"images must be uint8, got {img.dtype}")
+        det, prob = self._onnx(img)
+        return torch.from_numpy(det), torch.from_numpy(prob)
 
     def perceive(self, rgb: np.ndarray, depth: np.ndarray) -> PerceptionResult:
         """``h`` on a batch: ``rgb (B, H, W, 3) uint8``, ``depth (B, H, W) float32`` [m]."""
-        cam = self.camera
         dep = np.asarray(depth)
         if dep.shape != np.shape(rgb)[:3]:
             raise ConfigError(f"depth {dep.shape} does not match the images {np.shape(rgb)[:3]}")
         det, prob_t = self.run_networks(rgb)
+        return self.decode(det, prob_t, dep)
+
+    def decode(
+        self, det: torch.Tensor, prob_t: torch.Tensor, depth: np.ndarray
+    ) -> PerceptionResult:
+        """``h``'s observation from the network outputs of :meth:`run_networks` and the depth
+        images ``(B, H, W) float32`` [m]: detections, lane fit, geometry."""
+        cam = self.camera
+        dep = np.asarray(depth)
         dets = decode_detections(det, (cam.height, cam.width), self.detector)
         prob = prob_t.numpy()
         lanes = fit_lanes(lane_points(prob, LANE_STRIDE, rows=self._lane_rows), cam, self.geometry)
@@ -183,20 +192,49 @@ class LearnedObserver:
         self._has_lane = np.zeros(batch, dtype=bool)
         self.last_result = None
 
-    def observe(self, world: World, need_frame: bool) -> tuple[FloatArray, Frame | None]:
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        self._held = self._held[rows]
+        self._has_lane = self._has_lane[rows]
+        self.last_result = None
+
+    def observe(
+        self, world: World | WorldView, need_frame: bool
+    ) -> tuple[FloatArray, Frame | None]:
         if world.camera != self.perception.camera:
             raise ConfigError(
                 "the world's camera differs from the one the perception was built for"
             )
-        frame = world.render()
-        y = self.observe_images(frame.rgb, frame.depth)
+        b = world.batch
+        if b < 2 * _OVERLAP_MIN:
+            frame = world.render()
+            out = self.perception.perceive(frame.rgb, frame.depth)
+        else:
+            # The network pass of the first half runs in a thread while the second half is
+            # rendered (ONNX Runtime and numpy's kernels release the GIL). Each scene's frame
+            # and outputs are the same as in one pass: the streams are per scene, the
+            # networks' outputs per frame.
+            half = b // 2
+            first = world.render(np.arange(half))
+            pending = _pool().submit(self.perception.run_networks, first.rgb)
+            second = world.render(np.arange(half, b))
+            det_b, prob_b = self.perception.run_networks(second.rgb)
+            det_a, prob_a = pending.result()
+            frame = _concat_frames(first, second)
+            out = self.perception.decode(
+                torch.cat([det_a, det_b]), torch.cat([prob_a, prob_b]), frame.depth
+            )
+        y = self._hold(out)
         return y, frame if need_frame else None
 
     def observe_images(self, rgb: np.ndarray, depth: np.ndarray) -> FloatArray:
         """``y (B, 3)`` for one step's camera images ``rgb (B, H, W, 3) uint8`` and ``depth
         (B, H, W) float32`` [m], holding the last lane estimate of a scene whose boundaries are
         both lost (what :meth:`observe` does with the world's rendered frame)."""
-        out = self.perception.perceive(rgb, depth)
+        return self._hold(self.perception.perceive(rgb, depth))
+
+    def _hold(self, out: PerceptionResult) -> FloatArray:
+        """``y`` of ``out`` with the last valid lane estimate of scenes whose lanes are lost."""
         y = out.y.copy()
         if self._held.shape[0] != y.shape[0]:
             self.reset(y.shape[0])
@@ -229,3 +267,24 @@ class LearnedObserver:
             return []
         p = self.perception
         return lane_polylines(self.last_result.lanes, p.camera, p.geometry)
+
+
+_OVERLAP_MIN: Final = 8  # frames per half below which one pass is as quick
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The one worker thread of the overlapped network pass (made on first use)."""
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="percorr-h"))
+    return _POOL[0]
+
+
+def _concat_frames(a: Frame, b: Frame) -> Frame:
+    return Frame(
+        rgb=np.concatenate([a.rgb, b.rgb]),
+        depth=np.concatenate([a.depth, b.depth]),
+        lead_box=np.concatenate([a.lead_box, b.lead_box]),
+        lead_visible=np.concatenate([a.lead_visible, b.lead_visible]),
+        lane_mask=np.concatenate([a.lane_mask, b.lane_mask]),
+    )

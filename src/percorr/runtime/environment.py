@@ -14,7 +14,7 @@ import numpy as np
 
 from percorr.contracts.environment.estimate import EnvironmentEstimate
 from percorr.errors import ConfigError, NotFittedError
-from percorr.types import FloatArray
+from percorr.types import FloatArray, IntArray
 
 __all__ = ["EnvironmentMonitor", "WindowEstimator"]
 
@@ -62,6 +62,11 @@ class EnvironmentMonitor:
         self._buf = np.zeros((self.length, batch, 3))
         self._count = 0
         self.last = EnvironmentEstimate.empty(batch)
+
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        self._buf = self._buf[:, rows]
+        self.last = self.last.take(rows)
 
     def update(self, y: FloatArray) -> EnvironmentEstimate:
         """Add this step's observations ``(B, 3)``; the estimate of the latest window."""

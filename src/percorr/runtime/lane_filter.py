@@ -40,7 +40,7 @@ import numpy as np
 
 from percorr.errors import ConfigError
 from percorr.runtime.motion import ChassisModel, ChassisTracker, MotionBounds, lane_step
-from percorr.types import Y_D_L, Y_THETA, BoolArray, FloatArray
+from percorr.types import Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
 
 __all__ = ["FILTERED_Y_COLUMNS", "LaneFilter", "LaneFilterConfig", "uses_lane_filter"]
 
@@ -131,6 +131,17 @@ class LaneFilter:
         self._r = np.zeros((batch, 2))
         self._pending = None
         self._started = False
+
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        b = self.z.shape[0]
+        if b == 0:
+            return
+        self.z, self.P = self.z[rows], self.P[rows]
+        self._noise, self._r = self._noise[rows], self._r[rows]
+        self._tracker.select(rows)
+        if self._pending is not None:
+            self._pending = self._pending[rows]
 
     @property
     def std(self) -> FloatArray:

@@ -55,7 +55,7 @@ import numpy as np
 from percorr.contracts.sets import Contract, SampleSet
 from percorr.errors import ConfigError
 from percorr.runtime.motion import ChassisTracker, MotionBounds, propagate_box
-from percorr.types import Y_D_F, BoolArray, FloatArray, lead_seen
+from percorr.types import Y_D_F, BoolArray, FloatArray, IntArray, lead_seen
 
 __all__ = [
     "ConsistencyMonitor",
@@ -137,6 +137,33 @@ class ConsistencyMonitor:
         self.fired_lateral = np.zeros(batch, dtype=bool)
         self.fired_gap = np.zeros(batch, dtype=bool)
         self.fallback = np.zeros(batch, dtype=bool)
+
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        b = self._have.shape[0]
+        for name in (
+            "_lo",
+            "_hi",
+            "_have",
+            "_agree_steps",
+            "_used_lo",
+            "_used_hi",
+            "_new_lo",
+            "_new_hi",
+            "_raw_lo",
+            "_raw_hi",
+            "fired_lateral",
+            "fired_gap",
+            "fallback",
+        ):
+            a = getattr(self, name)
+            if a.shape[0] == b:
+                setattr(self, name, a[rows])
+        for name in ("_hist_lo", "_hist_hi", "_hist_ok"):
+            a = getattr(self, name)
+            if a.ndim > 1 and a.shape[1] == b:
+                setattr(self, name, a[:, rows])
+        self.tracker.select(rows)
 
     @property
     def fired(self) -> BoolArray:

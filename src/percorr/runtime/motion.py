@@ -38,7 +38,7 @@ from typing import Protocol
 import numpy as np
 
 from percorr.errors import ConfigError
-from percorr.types import LANE_WIDTH, MAX_CURVATURE, FloatArray
+from percorr.types import LANE_WIDTH, MAX_CURVATURE, FloatArray, IntArray
 
 __all__ = ["ChassisModel", "ChassisTracker", "MotionBounds", "lane_step", "propagate_box"]
 
@@ -105,6 +105,11 @@ class ChassisTracker:
     @property
     def batch(self) -> int:
         return int(self.state.shape[0])
+
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        if self.state.shape[0]:
+            self.state = self.state[rows]
 
     def displacement(self, controls: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``(dx, dy, dpsi)`` of one step for controls ``(B, 3)`` or ``(B, K, 3)``, each

@@ -40,7 +40,18 @@ from percorr.contracts.sets import Contract, SampleSet
 from percorr.errors import ConfigError
 from percorr.runtime.corrector import Correction
 from percorr.runtime.monitor import ConsistencyMonitor
-from percorr.types import D_F, P_E, P_F, STATE_DIM, V_E, V_F, Y_D_F, BoolArray, FloatArray
+from percorr.types import (
+    D_F,
+    P_E,
+    P_F,
+    STATE_DIM,
+    V_E,
+    V_F,
+    Y_D_F,
+    BoolArray,
+    FloatArray,
+    IntArray,
+)
 
 __all__ = ["AccContext", "CorrectionPipeline", "PipelineStep", "SetCorrector"]
 
@@ -102,6 +113,11 @@ class CorrectionPipeline:
         if self.monitor is not None:
             self.monitor.reset(batch)
 
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order); the others leave the batch."""
+        if self.monitor is not None:
+            self.monitor.select(rows)
+
     def step(
         self, y: FloatArray, context: FloatArray | None = None, v_e: FloatArray | None = None
     ) -> PipelineStep:
@@ -150,6 +166,12 @@ class AccContext:
     def reset(self, batch: int) -> None:
         self.odometry = np.zeros(batch)
         self.lead_speed = None
+
+    def select(self, rows: IntArray) -> None:
+        """Keep the scenes ``rows`` (in that order)."""
+        self.odometry = self.odometry[rows]
+        if self.lead_speed is not None:
+            self.lead_speed = self.lead_speed[rows]
 
     def context(self, y: FloatArray, v_e: FloatArray) -> FloatArray:
         """``(B, 7)`` the state as the car knows it, from h's ``y (B, 3)`` and odometry

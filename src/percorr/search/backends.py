@@ -8,16 +8,12 @@ and a seed. A backend runs the jobs and hands back one :class:`BatchResult` per 
 * :class:`RayBackend` (``--backend ray``): one Ray task per job; it connects to the cluster at
   ``RAY_ADDRESS`` when that is set and otherwise starts a local Ray (``pip install -e ".[ray]"``).
 
-Determinism. A job's result depends only on its scenarios (in order), the observer and the seed:
-every batch's world is reset with the same base seed, and the world mixes it with the batch's
-own scenario seeds (``SeedSequence([seed, *scenario seeds])``), never with the job's position,
-the worker that ran it, the order in which jobs finished or whether the sweep was resumed. The
-split into batches is part of the sweep (:func:`split_batches`), identical on every backend, so
-the local and the Ray backend give the same results bit for bit. (A scene's result does depend
-on its batch-mates: the batch shares one render generator, and batched numerics round
-differently for other batch sizes: states moved by about 1e-14 m in a corrected batch of 3
-against 6, and a scene alone in a batch of one saw other observations of h than in a batch of
-six, with the same render noise. Re-batching the same scenarios is therefore a different sweep.)
+Determinism. A scene's result depends only on its scenario and the seed: its random streams
+are its own (the seed mixed with the scene's content, :func:`~percorr.sim.world.scene_key`),
+h's and the contract's numerics are the same for a frame whatever the batch around it, and an
+ended scene leaves the batch. So a scene gives the same row alone, in any batch, at any position,
+on any worker, in any order of finishing, resumed or not: the local and the Ray backend, and
+any ``--batch-size``, give the same rows bit for bit as one local batch.
 
 Files. A scenario may name weather or track TOML files; a job carries their text
 (:attr:`BatchJob.files`) and a contract file travels inside the :class:`ObserverSpec`, so that
@@ -202,6 +198,11 @@ def _materialise_contract(original: str | None, data: bytes) -> Path:
 
 
 # ----------------------------------------------------------------------------- jobs
+# Bumped whenever what a scene computes changes (a checkpoint of older results is then stale).
+# 2: per-scene random streams and batch-invariant numerics.
+RESULTS_FORMAT = 2
+
+
 @dataclass(frozen=True)
 class BatchJob:
     """One lockstep batch: its position in the sweep, its scenarios and the TOML files they name.
@@ -255,6 +256,7 @@ class BatchJob:
             "scenarios": scenes,
             "seed": int(seed),
             "version": __version__,
+            "results_format": RESULTS_FORMAT,
             **observer.identity(),
         }
         text = json.dumps(payload, sort_keys=True, allow_nan=True)

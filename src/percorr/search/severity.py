@@ -13,13 +13,14 @@ are written as TOML files under ``<out>/weathers/`` (so any cell can be replayed
 Batches. The scenarios, ordered fog, rain, track, controller, are cut into consecutive lockstep
 batches of ``batch_size`` (default 72: one fog level, 8 rain levels, 9 track x controller) and
 run on an execution backend (:mod:`percorr.search.backends`: ``local``, one batch after
-another here, or ``ray``). Every batch's world is reset with the same ``seed`` and mixes it with
-its scenarios' own seeds (their index in the map), so a batch's result depends only on its
-scenarios, the observer and the seed, on either backend. Each finished batch is kept at once
+another here, or ``ray``), once per seed (``seeds``; by default ``seed`` alone). A scene's run
+depends only on its scenario and the seed (its random streams are its own), whatever its batch,
+on either backend. Each finished batch is kept at once
 (atomically) under ``<out>/batches/<observer>/``, named by a hash of all it depends on; a
 restarted map loads those and runs only the rest.
 
-Outputs: ``severity.csv`` (one row per scenario: the cell, track, controller and, per observer,
+Outputs: ``severity.csv`` (one row per scenario and seed: the cell, track, controller and, per
+observer,
 whether the run finished safely, its violation, time to finish, smallest gap and largest
 ``|d_L|``; the corrected run's fallback rate and set coverage), ``severity_map.png`` drawn from
 it (:func:`plot_severity_map`) and ``timing.json``. A cell is *safe with h* when h alone finishes
@@ -116,10 +117,16 @@ class SeverityConfig:
     seed: int = 0
     contract: str = "default"
     timeout: float = 90.0  # [s]
+    seeds: tuple[int, ...] = ()  # every scenario with each of these seeds (default: seed)
+
+    @property
+    def run_seeds(self) -> tuple[int, ...]:
+        return self.seeds or (self.seed,)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tracks", tuple(self.tracks))
         object.__setattr__(self, "controllers", tuple(self.controllers))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
         if not 2 <= self.grid <= 50:
             raise ConfigError(f"grid must be 2..50 levels per axis, got {self.grid}")
         if self.base not in SEVERITY_BASES:
@@ -235,7 +242,7 @@ def run_severity_map(
     by_obs: dict[str, list[ScenarioResult]] = {}
     timing: list[dict[str, Any]] = []
     runner = make_backend(backend)
-    total = len(jobs) * len(SEVERITY_OBSERVERS)
+    total = len(jobs) * len(SEVERITY_OBSERVERS) * len(config.run_seeds)
     try:
         with Progress(total, f"severity map on {backend}", enabled=progress) as bar:
             for obs, spec in specs.items():
@@ -257,10 +264,12 @@ def run_severity_map(
                     )
                     bar.update(len(timing), f"{obs} batch {result.index + 1}/{len(jobs)}: {note}")
 
-                results = run_sweep(
-                    jobs, spec, config.seed, runner, out / "batches" / obs, on_result=done
-                )
-                by_obs[obs] = sweep_rows(results)
+                by_obs[obs] = []
+                for seed in config.run_seeds:
+                    results = run_sweep(
+                        jobs, spec, seed, runner, out / "batches" / obs, on_result=done
+                    )
+                    by_obs[obs] += sweep_rows(results)
     finally:
         runner.close()
     csv_path = _write_severity_csv(out / "severity.csv", scenarios, by_obs, config)
@@ -303,16 +312,17 @@ def _write_severity_csv(
     by_obs: Mapping[str, Sequence[ScenarioResult]],
     config: SeverityConfig,
 ) -> Path:
-    index = {obs: {r.scenario: r for r in rows} for obs, rows in by_obs.items()}
-    header = ["scenario", "base", "fog_density", "precipitation", "track", "controller"]
+    index = {obs: {(r.scenario, r.seed): r for r in rows} for obs, rows in by_obs.items()}
+    header = ["scenario", "seed", "base", "fog_density", "precipitation", "track", "controller"]
     for obs in SEVERITY_OBSERVERS:
         header += [f"{_LABEL[obs]}_{k}" for k in _PER_OBSERVER]
     header += [f"corrected_{k}" for k in _CORRECTED_ONLY]
     lines = []
-    for sc in scenarios:
+    for seed, sc in ((s, sc) for s in config.run_seeds for sc in scenarios):
         w = _resolve(sc.weather)
         row: dict[str, Any] = {
             "scenario": sc.name,
+            "seed": seed,
             "base": config.base,
             "fog_density": w.fog_density,
             "precipitation": w.precipitation,
@@ -320,7 +330,7 @@ def _write_severity_csv(
             "controller": sc.controller,
         }
         for obs in SEVERITY_OBSERVERS:
-            r = index[obs][sc.name]
+            r = index[obs][sc.name, seed]
             vals = {
                 "ok": r.safe and r.finished,
                 "safe": r.safe,
@@ -331,7 +341,7 @@ def _write_severity_csv(
             }
             for k, v in vals.items():
                 row[f"{_LABEL[obs]}_{k}"] = f"{v:.4f}" if isinstance(v, float) else v
-        rc = index["corrected"][sc.name]
+        rc = index["corrected"][sc.name, seed]
         for k in _CORRECTED_ONLY:
             row[f"corrected_{k}"] = f"{getattr(rc, k):.4f}"
         lines.append(row)

@@ -13,6 +13,7 @@ and the sky (gradient, clouds), both under fog; the lead car comes from
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -329,10 +330,14 @@ class Renderer(LeadShading, ScreenEffects):
         out /= 2.0 * half
 
     # ------------------------------------------------------------------ rendering
-    def render(self, scene: Scene, rng: np.random.Generator) -> Frame:
-        """Render ``B`` scenes; ``rng`` drives rain and sensor noise (same seed, same frame).
+    def render(
+        self, scene: Scene, rng: np.random.Generator | Sequence[np.random.Generator]
+    ) -> Frame:
+        """Render ``B`` scenes; ``rng`` drives rain and sensor noise (same seed, same frame):
+        one generator for the batch, or one per scene (``B`` of them), which makes each scene's
+        frame a function of its own generator, whatever the other scenes of the batch.
 
-        The generator is advanced by the same amount whatever the weather.
+        Each generator is advanced by the same amount whatever the weather.
         """
         if not isinstance(scene, Scene):
             raise ConfigError("render expects a Scene")
@@ -347,7 +352,12 @@ class Renderer(LeadShading, ScreenEffects):
                 lead_visible=np.zeros(0, np.bool_),
                 lane_mask=np.zeros((0, h, w), np.uint8),
             )
-        draws = rng.integers(0, 2**31 - 1, size=(b, 10))
+        if isinstance(rng, np.random.Generator):
+            draws = rng.integers(0, 2**31 - 1, size=(b, 10))
+        else:
+            if len(rng) != b:
+                raise ConfigError(f"need one generator per scene ({b}), got {len(rng)}")
+            draws = np.stack([g.integers(0, 2**31 - 1, size=10) for g in rng])
         yaw = np.zeros(b) if scene.ego_yaw is None else scene.ego_yaw
         lp = rp.light_params(scene.weather, yaw, self._axis)
         rows = self._row_terms(scene, lp)

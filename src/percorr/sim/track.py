@@ -370,20 +370,25 @@ class Track:
         _, nearest = self._proj_tree.query(np.stack([qx, qy], axis=1))
         s = self._proj_s[nearest]
         d = np.zeros_like(s)
+        todo = np.arange(s.size)  # points still iterating: each stops on its own step size
         for _ in range(_PROJ_MAX_ITER):
-            px, py, psi, kappa = self._eval(s)
+            if todo.size == 0:
+                break
+            px, py, psi, kappa = self._eval(s[todo])
             c, sn = np.cos(psi), np.sin(psi)
-            wx, wy = qx - px, qy - py
+            wx, wy = qx[todo] - px, qy[todo] - py
             a = wx * c + wy * sn
-            d = wy * c - wx * sn
+            dt = wy * c - wx * sn
             flat = kappa == 0.0
             k = np.where(flat, 1.0, kappa)
-            ds = np.where(flat, a, np.arctan2(a * k, 1.0 - d * k) / k)
-            s = s + ds
+            ds = np.where(flat, a, np.arctan2(a * k, 1.0 - dt * k) / k)
+            s[todo] = s[todo] + ds
+            d[todo] = dt
             # Once the step is at round-off, the offset measured from the previous foot point
             # differs from the final one by O(kappa ds^2): no further evaluation is needed.
-            if ds.size == 0 or np.max(np.abs(ds)) < _PROJ_TOL:
-                break
+            # A point stops when its own step does, so its result does not depend on the
+            # other points of the call.
+            todo = todo[np.abs(ds) >= _PROJ_TOL]
         return s.reshape(xa.shape), d.reshape(xa.shape)
 
     def heading_error(self, s: ArrayLike, yaw: ArrayLike) -> FloatArray:

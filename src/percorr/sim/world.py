@@ -13,6 +13,8 @@ ended.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, Literal
@@ -53,7 +55,9 @@ __all__ = [
     "TIMEOUT",
     "StepResult",
     "World",
+    "WorldView",
     "road_stations",
+    "scene_key",
     "unsafe_kind",
 ]
 
@@ -159,18 +163,29 @@ class World:
         self._profiles = stack_profiles([sc.lead for sc in self.scenarios])
         self.camera = camera if camera is not None else CameraConfig()
         self._renderer: Renderer | None = None
-        self.rng = make_rng(0)
+        self.keys = [
+            scene_key(sc, trk, w)
+            for sc, trk, w in zip(self.scenarios, self.tracks, self.weathers, strict=True)
+        ]
+        self.rngs: list[np.random.Generator] = []
+        self.seeds: list[int] = []
         self.reset(0)
 
     # ------------------------------------------------------------------ state
-    def reset(self, seed: int | None = None) -> FloatArray:
+    def reset(self, seed: int | Sequence[int] | None = None) -> FloatArray:
         """Put every scene at its initial condition; returns the ground truth ``(B, 7)``.
 
-        The render generator is seeded from ``seed`` and the scenarios' own seeds, so the same
-        seed gives the same frames bit for bit.
+        Each scene gets its own render generator, seeded from the run's seed and the scene's
+        content (:func:`scene_key`), so a scene's frames depend on the seed and its scenario
+        only: the same bit for bit alone or in any batch, at any position. ``seed``: one seed
+        for every scene, or one per scene (``B`` of them), to run several seeds in one batch.
         """
-        base = 0 if seed is None else int(seed)
-        self.rng = make_rng(np.random.SeedSequence([base, *[sc.seed for sc in self.scenarios]]))
+        seeds = self.run_seeds(seed)
+        self.seeds = seeds
+        self.rngs = [
+            make_rng(np.random.SeedSequence([s, *key]))
+            for s, key in zip(seeds, self.keys, strict=True)
+        ]
         b = self.batch
         s0 = np.array([sc.ego_start for sc in self.scenarios], dtype=np.float64)
         d0 = np.array([sc.ego_offset for sc in self.scenarios], dtype=np.float64)
@@ -195,6 +210,15 @@ class World:
         self._x = self._ground_truth()
         self._check_end(np.ones(b, dtype=bool))
         return self._x.copy()
+
+    def run_seeds(self, seed: int | Sequence[int] | None) -> list[int]:
+        """The run seed of every scene: ``seed`` for all (0 for ``None``), or one per scene."""
+        if seed is None or isinstance(seed, int | np.integer):
+            return [0 if seed is None else int(seed)] * self.batch
+        seeds = [int(s) for s in seed]
+        if len(seeds) != self.batch:
+            raise ConfigError(f"need one seed per scene ({self.batch}), got {len(seeds)}")
+        return seeds
 
     @property
     def x(self) -> FloatArray:
@@ -290,30 +314,36 @@ class World:
         )
 
     # ------------------------------------------------------------------ camera
-    def scene(self) -> Scene:
-        """The renderer's view of the current state: road samples and lead in the ego frame."""
-        b = self.batch
+    def scene(self, rows: IntArray | None = None) -> Scene:
+        """The renderer's view of the current state: road samples and lead in the ego frame,
+        for every scene or for the scenes ``rows`` (in that order)."""
+        sel = np.arange(self.batch) if rows is None else np.asarray(rows, dtype=np.int64)
+        b = sel.size
         offsets = _ROAD_OFFSETS
         k = offsets.size
         road = np.zeros((b, k, 3))
-        road_s = self._x[:, P_E][:, None] + offsets[None, :]
+        road_s = self._x[sel, P_E][:, None] + offsets[None, :]
         lead = np.zeros((b, 3))
-        ex, ey, eyaw = self.ego[:, 0], self.ego[:, 1], self.ego[:, 2]
-        for trk, idx in self._groups:
+        ex, ey, eyaw = self.ego[sel, 0], self.ego[sel, 1], self.ego[sel, 2]
+        lead_s = self.lead_s[sel]
+        for trk, group in self._groups:
+            idx = np.flatnonzero(np.isin(sel, group))
+            if idx.size == 0:
+                continue
             px, py, pyaw = trk.pose_at(road_s[idx].ravel())
             px, py, pyaw = (a.reshape(idx.size, k) for a in (px, py, pyaw))
             road[idx] = _to_vehicle_frame(
                 px, py, pyaw, ex[idx, None], ey[idx, None], eyaw[idx, None]
             )
-            lx, ly, lyaw = trk.pose_at(self.lead_s[idx])
+            lx, ly, lyaw = trk.pose_at(lead_s[idx])
             lead[idx] = _to_vehicle_frame(lx, ly, lyaw, ex[idx], ey[idx], eyaw[idx])
         return Scene(
             road=road,
             road_s=road_s,
             lead=lead,
             lead_present=np.ones(b, dtype=bool),
-            lead_braking=self.lead_braking.copy(),
-            weather=self.weather_batch,
+            lead_braking=self.lead_braking[sel].copy(),
+            weather=self.weather_batch if rows is None else self.weather_batch.take(sel),
             time=np.full(b, self.time),
             ego_yaw=eyaw.copy(),
         )
@@ -330,9 +360,16 @@ class World:
             )
         return self._renderer
 
-    def render(self) -> Frame:
-        """Render the ego camera for every scene (RGB, depth and labels)."""
-        return self.renderer.render(self.scene(), self.rng)
+    def render(self, rows: IntArray | None = None) -> Frame:
+        """Render the ego camera (RGB, depth and labels) for every scene, or for the scenes
+        ``rows`` only (in that order; the others' generators are not advanced)."""
+        sel = range(self.batch) if rows is None else [int(i) for i in rows]
+        return self.renderer.render(self.scene(rows), [self.rngs[i] for i in sel])
+
+    def view(self, rows: IntArray) -> WorldView:
+        """The scenes ``rows`` as the car's sensors see them (for observers that run only the
+        scenes still running)."""
+        return WorldView(self, np.asarray(rows, dtype=np.int64))
 
     def lead_pose_world(self) -> FloatArray:
         """``(B, 3)`` lead body-centre pose in the world frame: x, y, yaw."""
@@ -340,6 +377,59 @@ class World:
         for trk, idx in self._groups:
             out[idx] = np.stack(trk.pose_at(self.lead_s[idx]), axis=-1)
         return out
+
+
+class WorldView:
+    """Some scenes of a :class:`World`, rows ``rows`` in that order: what an observer may read
+    of them (``render``, ``ego_speed``, ``camera``, ``batch``) and, for the perfect observer and
+    for recording, their true state ``x``. Reads go to the world at the time of the call."""
+
+    def __init__(self, world: World, rows: IntArray) -> None:
+        self.world = world
+        self.rows = rows
+        self.batch = int(rows.size)
+        self.camera = world.camera
+        self.dt = world.dt
+
+    @property
+    def time(self) -> float:
+        return self.world.time
+
+    @property
+    def x(self) -> FloatArray:
+        """``(A, 7)`` true states of the rows (a copy)."""
+        return np.asarray(self.world._x[self.rows].copy())
+
+    @property
+    def ego_speed(self) -> FloatArray:
+        """``(A,)`` [m/s] odometry of the rows."""
+        return np.asarray(self.world._x[self.rows, V_E].copy())
+
+    @property
+    def weathers(self) -> list[Weather]:
+        return [self.world.weathers[int(i)] for i in self.rows]
+
+    @property
+    def scenarios(self) -> tuple[Scenario, ...]:
+        return tuple(self.world.scenarios[int(i)] for i in self.rows)
+
+    def render(self, rows: IntArray | None = None) -> Frame:
+        """Render the view's ego cameras, or those of its rows ``rows`` (positions in the view);
+        the other scenes' generators are not advanced."""
+        return self.world.render(self.rows if rows is None else self.rows[rows])
+
+
+def scene_key(scenario: Scenario, track: Track, weather: Weather) -> tuple[int, ...]:
+    """Eight 32-bit words that identify a scene by its content: every field of the scenario
+    with its track and weather resolved to their contents (so the same scene read from
+    another file path, or given another name, has the same key), hashed with SHA-256. Seeds
+    the scene's own random streams, with the run's seed."""
+    fields = dataclasses.asdict(scenario)
+    del fields["name"]
+    fields["track"] = repr(track)
+    fields["weather"] = repr({k: v for k, v in dataclasses.asdict(weather).items() if k != "name"})
+    digest = hashlib.sha256(repr(sorted(fields.items())).encode()).digest()
+    return tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 32, 4))
 
 
 def _to_vehicle_frame(

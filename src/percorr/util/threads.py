@@ -1,28 +1,54 @@
-"""One compute thread for timings: torch's intra-op pool and the BLAS library under numpy.
+"""Thread limits: one BLAS thread for numerics that must not depend on the thread count, and one
+compute thread (torch's and BLAS's) for timings.
 
-``torch.set_num_threads(1)`` leaves numpy's BLAS (OpenBLAS in the numpy wheels) at its own
-default, one thread per core, and the contracts' runtime forward is numpy matrix products, so a
-figure measured "on one thread" has to limit both.
+numpy's matrix products run in the BLAS library (OpenBLAS in the numpy wheels), one thread per
+core by default, and the last bits of a product can depend on how many threads share it.
+:func:`one_blas_thread` pins it to one thread for a block (cheaply: the controller is found
+once). ``torch.set_num_threads(1)`` leaves BLAS alone, so a figure measured "on one thread" has
+to limit both (:func:`one_thread`).
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import torch
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
-__all__ = ["one_thread"]
+__all__ = ["one_blas_thread", "one_thread"]
+
+
+_CACHE: dict[int, ThreadpoolController] = {}
+
+
+def _controller() -> ThreadpoolController:
+    """The thread pools of the libraries loaded so far, found again whenever modules were
+    imported since (a module may bring another BLAS library)."""
+    key = len(sys.modules)
+    found = _CACHE.get(key)
+    if found is None:
+        _CACHE.clear()
+        found = _CACHE[key] = ThreadpoolController()
+    return found
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the block with the BLAS library on one thread; restored afterwards."""
+    with _controller().limit(limits=1, user_api="blas"):
+        yield
 
 
 @contextmanager
 def one_thread() -> Iterator[None]:
     """Run the block on one torch thread and one BLAS thread; both are restored afterwards."""
+    import torch
+
     old = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
+        with one_blas_thread():
             yield
     finally:
         torch.set_num_threads(old)

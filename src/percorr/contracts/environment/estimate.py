@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from percorr.types import BoolArray, FloatArray
+from percorr.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["EnvironmentEstimate"]
 
@@ -38,6 +38,18 @@ class EnvironmentEstimate:
         nan1 = np.full(batch, np.nan)
         no = np.zeros(batch, dtype=bool)
         return EnvironmentEstimate(nan3, nan3.copy(), nan3.copy(), no, nan1, nan1.copy(), no)
+
+    def take(self, rows: IntArray) -> EnvironmentEstimate:
+        """The estimates of the scenes ``rows``."""
+        return EnvironmentEstimate(
+            self.mean[rows],
+            self.lower[rows],
+            self.upper[rows],
+            self.outside[rows],
+            self.hull_distance[rows],
+            self.nearest[rows],
+            self.valid[rows],
+        )
 
     def record(self) -> dict[str, FloatArray]:
         """Float arrays for a step record: ``env_mean``/``env_lower``/``env_upper`` ``(B, 3)``,

@@ -26,6 +26,7 @@ from percorr.contracts.sets import SampleSet
 from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError, NotFittedError
 from percorr.types import FloatArray
+from percorr.util.threads import one_blas_thread
 
 __all__ = ["VALIDATION_EVERY", "PPCEstimator"]
 
@@ -231,7 +232,7 @@ class PPCEstimator(ABC):
         X_cal = _as_float_2d(X_cal, "X_cal", len(self.x_names))
         if X_cal.shape[0] != Y_cal.shape[0]:
             raise ConfigError("Y_cal and X_cal need the same number of rows")
-        _, lo, hi = self._raw(self.features(Y_cal))
+        _, lo, hi = self._raw_rows(self.features(Y_cal))
         tn = (self.transform.target(X_cal, self.x_names) - self.x_mean) / self.x_std
         scores = box_score(lo, hi, tn, np.ones(len(self.x_names)))
         self._q = conformal_quantile(scores, confidence_level)
@@ -256,7 +257,7 @@ class PPCEstimator(ABC):
                 "predict_set(calibrated=True) needs conformalize() first "
                 "(or pass calibrated=False for the raw hull)"
             )
-        s, lo, hi = self._raw(self.features(Y))
+        s, lo, hi = self._raw_rows(self.features(Y))
         q = float(self._q) if calibrated and self._q is not None else 0.0
         sd, mu = self.x_std, self.x_mean
         return SampleSet(
@@ -334,6 +335,21 @@ class PPCEstimator(ABC):
     @abstractmethod
     def _raw(self, yn: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Normalised ``(samples (B, N, D), box lower (B, D), box upper (B, D))``."""
+
+    def _raw_rows(self, yn: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`_raw` one observation at a time, on one BLAS thread: each set is then the
+        same to the last bit whatever the other observations of the batch, their order, their
+        number and the machine's thread setting (a batched matrix product's last bits depend
+        on the row's place in the batch and on the threads sharing it)."""
+        if yn.shape[0] == 0:
+            return self._raw(yn)
+        with one_blas_thread():
+            parts = [self._raw(yn[i : i + 1]) for i in range(yn.shape[0])]
+        return (
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]),
+        )
 
     @abstractmethod
     def tensors(self) -> dict[str, np.ndarray]:

@@ -146,7 +146,8 @@ def falsify(
         for rec in records
         if rec["failure"]
     }
-    replay = replay_failures(failures, observer, config.seed, out, notes)
+    found_rho = {rec["scenario"]: rec["robustness"] for rec in records if rec["failure"]}
+    replay = replay_failures(failures, observer, config.seed, out, notes, found_rho)
     summary = {
         "space": space.name,
         "observer": observer.identity(),
