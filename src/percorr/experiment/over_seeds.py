@@ -23,7 +23,7 @@ from typing import Any
 from percorr.errors import ConfigError
 from percorr.experiment.evaluate import ScenarioResult
 
-__all__ = ["good", "mcnemar", "mean_interval", "paired", "seed_summary"]
+__all__ = ["good", "interval_text", "mcnemar", "mean_interval", "paired", "seed_summary"]
 
 
 def good(r: ScenarioResult) -> bool:
@@ -117,8 +117,17 @@ def seed_summary(rows: Sequence[Any]) -> dict[str, Any]:
     }
 
 
-def interval_text(m: Mapping[str, float], digits: int = 1) -> str:
-    """``"28.4 [26.1, 30.7]"`` (the mean alone for one seed)."""
-    if math.isnan(m["low"]):
-        return f"{m['mean']:.{digits}f}"
-    return f"{m['mean']:.{digits}f} [{m['low']:.{digits}f}, {m['high']:.{digits}f}]"
+def interval_text(m: Mapping[str, float | None], digits: int = 1) -> str:
+    """``"28.4 [26.1, 30.7]"`` (the mean alone for one seed; ``–`` for no value). Reads a
+    :func:`mean_interval` or its JSON form (NaN written as ``null``)."""
+
+    def value(key: str) -> float:
+        v = m.get(key)
+        return math.nan if v is None else float(v)
+
+    mean, low, high = value("mean"), value("low"), value("high")
+    if math.isnan(mean):
+        return "–"
+    if math.isnan(low):
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"

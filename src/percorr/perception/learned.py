@@ -211,9 +211,10 @@ class LearnedObserver:
             out = self.perception.perceive(frame.rgb, frame.depth)
         else:
             # The network pass of the first half runs in a thread while the second half is
-            # rendered (ONNX Runtime and numpy's kernels release the GIL). Each scene's frame
-            # and outputs are the same as in one pass: the streams are per scene, the
-            # networks' outputs per frame.
+            # rendered (ONNX Runtime and numpy's kernels release the GIL; measured quicker than
+            # also decoding one half while the other's pass runs). Each scene's frame and
+            # outputs are the same as in one pass: the streams are per scene, the networks'
+            # outputs per frame.
             half = b // 2
             first = world.render(np.arange(half))
             pending = _pool().submit(self.perception.run_networks, first.rgb)
@@ -269,7 +270,7 @@ class LearnedObserver:
         return lane_polylines(self.last_result.lanes, p.camera, p.geometry)
 
 
-_OVERLAP_MIN: Final = 8  # frames per half below which one pass is as quick
+_OVERLAP_MIN: Final = 4  # frames per half below which one pass is as quick
 _POOL: list[ThreadPoolExecutor] = []
 
 

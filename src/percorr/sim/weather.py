@@ -1,5 +1,8 @@
 """Weather parameters with CARLA's names, ranges and defaults, presets, and TOML loading.
 
+(This module is long because it holds the 46 presets, about 430 of its lines, as data beside the
+code that defines and checks them.)
+
 :class:`Weather` mirrors ``carla.WeatherParameters`` field for field, so a CARLA user can carry a
 weather over unchanged (defaults are those of CARLA's client-side constructor). The renderer
 (:mod:`percorr.sim.camera`) documents how each field changes the image.

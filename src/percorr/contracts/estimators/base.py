@@ -332,6 +332,11 @@ class PPCEstimator(ABC):
     def _freeze(self, rng: np.random.Generator) -> None:
         """Build the numpy runtime and draw its frozen noise banks."""
 
+    # True when :meth:`_raw` already computes every observation on its own (a stack of
+    # per-observation matrix products), so that one call over a batch gives each observation's
+    # set to the last bit as a call on it alone (tested in tests/experiment/test_independence.py).
+    _rows_independent: ClassVar[bool] = False
+
     @abstractmethod
     def _raw(self, yn: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Normalised ``(samples (B, N, D), box lower (B, D), box upper (B, D))``."""
@@ -344,6 +349,8 @@ class PPCEstimator(ABC):
         if yn.shape[0] == 0:
             return self._raw(yn)
         with one_blas_thread():
+            if self._rows_independent:
+                return self._raw(yn)
             parts = [self._raw(yn[i : i + 1]) for i in range(yn.shape[0])]
         return (
             np.concatenate([p[0] for p in parts]),

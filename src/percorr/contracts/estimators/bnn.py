@@ -105,6 +105,8 @@ _BNN_PRESETS: dict[str, dict[str, Any]] = {
 class BNNEstimator(PPCEstimator):
     """The paper's PPC: a mean-field Gaussian Bayesian MLP sampled N times per observation."""
 
+    _rows_independent = True  # the runtime forward is per observation (contracts._nets)
+
     kind = "bnn"
     config_cls = BNNConfig
     presets: ClassVar[dict[str, dict[str, Any]]] = _BNN_PRESETS
