@@ -12,7 +12,7 @@ from threadpoolctl import threadpool_limits
 
 from percorr.contracts import load_default_contract
 from percorr.control import make_batch_controller
-from percorr.experiment.grid import select_scenarios
+from percorr.experiment.grid import scenario_grid, select_scenarios
 from percorr.experiment.loops import make_corrected_loop
 from percorr.experiment.observers import make_observer
 from percorr.experiment.runner import EpisodeLog, run_closed_loop
@@ -34,6 +34,7 @@ NAMES = [
     "T3-W4-C2",
 ]
 TARGET = "T3-W3-C3"
+GRID = [s.name for s in scenario_grid()]
 
 Loop = Callable[[], tuple[object, Callable[[list[Scenario]], object]]]
 
@@ -69,7 +70,7 @@ LOOPS = {
 
 
 def _run(build: Loop, names: list[str], seed: int = 0) -> tuple[EpisodeLog, list[str]]:
-    scenarios = select_scenarios(names)
+    scenarios = select_scenarios(names) if names != GRID else scenario_grid()
     observer, make_controller = build()
     log = run_closed_loop(
         World(scenarios), make_controller(scenarios), observer, seed=seed, max_steps=STEPS
@@ -98,7 +99,7 @@ def _same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
 def test_a_scene_runs_the_same_alone_in_a_batch_shuffled_and_on_two_threads(which: str) -> None:
     build = LOOPS[which]
     alone = _trajectory(*_run(build, [TARGET]), TARGET)
-    full = _trajectory(*_run(build, NAMES), TARGET)
+    full = _trajectory(*_run(build, GRID), TARGET)  # the 54-scenario batch
     order = list(np.random.default_rng(5).permutation([n for n in NAMES if n != TARGET])[:4])
     order.insert(2, TARGET)
     shuffled = _trajectory(*_run(build, order), TARGET)
