@@ -27,6 +27,12 @@ def collect(
         help="Pass h's outputs through the lane filter; D's y columns become "
         "yf_theta, yf_d_L, y_d_F, yf_sd_d_L, yf_noise_d_L.",
     ),
+    confidence: bool = typer.Option(
+        False,
+        "--confidence",
+        help="Also log what h computes about each frame as y columns: c_lane_mass, "
+        "c_lane_points, c_lane_both, c_lane_residual, c_det_conf (for contracts that read them).",
+    ),
 ) -> None:
     """Collect the data set D of a contract (Parquet).
 
@@ -59,6 +65,7 @@ def collect(
         progress=progress,
         config=config,
         lane_filter=lane_filter,
+        confidence=confidence,
     )
     elapsed = time.perf_counter() - t0
     write_collection(run, path)

@@ -50,6 +50,7 @@ from percorr.control import BatchController, make_controller, select_memory
 from percorr.control.longitudinal import rss_max_speed
 from percorr.errors import ConfigError
 from percorr.experiment.perceived import FilteredObserver
+from percorr.perception.learned import CONFIDENCE_COLUMNS
 from percorr.perception.perfect import perfect_observer
 from percorr.rng import make_rng
 from percorr.runtime.lane_filter import FILTERED_Y_COLUMNS
@@ -92,6 +93,13 @@ COLLECT_TRACKS: Final = ("T1", "T2", "T3")
 SCENE_KINDS: Final = ("follow", "approach", "free")
 _KIND_CYCLE: Final = ("follow", "approach", "follow", "free")  # half the scenes follow
 Y_COLUMNS: Final = ("y_theta", "y_d_L", "y_d_F")
+CONFIDENCE_UNITS: Final = {
+    "c_lane_mass": "log(1 + probability mass)",
+    "c_lane_points": "points",
+    "c_lane_both": "0/1",
+    "c_lane_residual": "m",
+    "c_det_conf": "-",
+}
 E_COLUMNS: Final = (*WEATHER_FIELDS, "track_id")
 CLOSE_GAP: Final = 15.0  # [m] d_F below which a pair counts as a close gap (coverage)
 _CONTROLLERS: Final = ("C1", "C2", "C3")
@@ -350,8 +358,12 @@ def collect_run(
     progress: bool = True,
     config: CollectConfig = CollectConfig(),
     lane_filter: bool = False,
+    confidence: bool = False,
 ) -> Collection:
     """Run the collection and return D with per-pair labels (see the module docstring).
+
+    With ``confidence`` D's observation columns also hold what h computed about each frame
+    (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`), for contracts that read them.
 
     With ``lane_filter`` h's outputs pass through the lane filter
     (:class:`~percorr.experiment.perceived.FilteredObserver`, fed the controls actually
@@ -385,7 +397,10 @@ def collect_run(
     bias = np.clip(config.bias_std * _normals(gens), -config.bias_max, config.bias_max)
     steer = config.steer_std * _normals(gens)
     xs = np.zeros((n_steps, b, len(STATE_NAMES)))
-    ys = np.zeros((n_steps, b, len(FILTERED_Y_COLUMNS) if lane_filter else 3))
+    y_columns = (FILTERED_Y_COLUMNS if lane_filter else Y_COLUMNS) + (
+        CONFIDENCE_COLUMNS if confidence else ()
+    )
+    ys = np.zeros((n_steps, b, len(y_columns)))
     valid = np.zeros((n_steps, b), dtype=bool)
     active = np.flatnonzero(world.outcome == RUNNING)  # an ended scene leaves the batch
     h.select(active)
@@ -401,7 +416,8 @@ def collect_run(
             xs[t] = x
             view = world.view(active)
             y_t, _ = h.observe(view, False)  # h on this step's frame, as in the loop
-            ys[t, active] = h.features if isinstance(h, FilteredObserver) else y_t
+            y_obs = h.features if isinstance(h, FilteredObserver) else y_t
+            ys[t, active] = np.column_stack([y_obs, learned.confidence]) if confidence else y_obs
             seen = perfect_observer(x[active])
             seen[:, Y_D_L] += bias[active]
             u_a, memory = ctrl.act(seen, view.ego_speed, memory, dt)
@@ -443,7 +459,8 @@ def collect_run(
     ids = track_ids(tracks)
     info: dict[str, Any] = {
         "generator": "percorr collect",
-        "perception": "h + lane filter" if lane_filter else "h",
+        "perception": ("h + lane filter" if lane_filter else "h")
+        + (", with h's confidence columns" if confidence else ""),
         "percorr_version": percorr.__version__,
         "seed": int(seed),
         "n_pairs": int(n_pairs),
@@ -460,9 +477,9 @@ def collect_run(
         "config": asdict(config),
         "coverage": coverage(X),
     }
-    y_columns = FILTERED_Y_COLUMNS if lane_filter else Y_COLUMNS
     units = {
-        **{c: "m" for c in y_columns[3:]},
+        **{c: "m" for c in y_columns[3:] if c not in CONFIDENCE_COLUMNS},
+        **CONFIDENCE_UNITS,
         y_columns[0]: "rad",
         y_columns[1]: "m",
         "y_d_F": "m",
@@ -496,9 +513,12 @@ def collect_pairs(
     progress: bool = True,
     config: CollectConfig = CollectConfig(),
     lane_filter: bool = False,
+    confidence: bool = False,
 ) -> PairDataset:
     """D alone (see :func:`collect_run`): ``Y (n, 3)``, ``X (n, 7)``, ``E (n, 15)`` and ``info``."""
-    return collect_run(n_pairs, weathers, tracks, seed, progress, config, lane_filter).dataset
+    return collect_run(
+        n_pairs, weathers, tracks, seed, progress, config, lane_filter, confidence
+    ).dataset
 
 
 def check_writable(path: str | Path) -> Path:

@@ -140,7 +140,8 @@ class CorrectedObserver(PerceptionView):
         if self.known.batch != y.shape[0]:
             self.reset(y.shape[0])
         v_e = world.ego_speed
-        step = self.pipeline.step(self.contract_input(y), self.known.context(y, v_e), v_e)
+        names = getattr(self.pipeline.contract, "y_names", ())
+        step = self.pipeline.step(self.contract_input(y, names), self.known.context(y, v_e), v_e)
         self._record = self._step_record(y, step)
         if self.environment is not None:
             self._record.update(self.environment.update(y).record())

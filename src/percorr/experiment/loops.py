@@ -153,7 +153,9 @@ class RobustObserver(PerceptionView):
         if self.tracker.batch != b:
             self.tracker.reset(v_e)
         lead = v_e if self.known.lead_speed is None else self.known.lead_speed
-        pset = self.contract.predict_set(self.contract_input(y))
+        pset = self.contract.predict_set(
+            self.contract_input(y, getattr(self.contract, "y_names", ()))
+        )
         nominal = None
         if self.corrector.config.nominal in ("paper", "paper_lateral"):
             nominal = self._paper_observation(pset, y, v_e)

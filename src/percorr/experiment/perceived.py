@@ -16,13 +16,21 @@ import numpy as np
 from percorr.control import ControllerMemory
 from percorr.errors import ConfigError
 from percorr.perception import LearnedObserver
-from percorr.runtime.lane_filter import LaneFilter, LaneFilterConfig, uses_lane_filter
+from percorr.perception.learned import CONFIDENCE_COLUMNS
+from percorr.runtime.lane_filter import (
+    FILTERED_Y_COLUMNS,
+    LaneFilter,
+    LaneFilterConfig,
+    uses_lane_filter,
+)
 from percorr.sim.camera import Frame
 from percorr.sim.vehicle import Chassis
 from percorr.sim.world import World, WorldView
 from percorr.types import FloatArray, IntArray
 
 __all__ = ["FilteredObserver", "PerceptionView", "perception_for"]
+
+_Y_COLUMNS = ("y_theta", "y_d_L", "y_d_F")  # h's observation as a data set names it
 
 
 def perception_for(
@@ -47,10 +55,30 @@ class PerceptionView:
 
     perception: LearnedObserver | FilteredObserver
 
-    def contract_input(self, y: FloatArray) -> FloatArray:
-        """What the contract reads this step: ``y`` itself, or with the lane filter its
-        :attr:`FilteredObserver.features`."""
-        return self.perception.features if isinstance(self.perception, FilteredObserver) else y
+    def contract_input(self, y: FloatArray, names: Sequence[str] = ()) -> FloatArray:
+        """What the contract reads this step, ``(B, len(names))``: its observation columns
+        ``names`` taken from h's ``y`` (``y_theta``, ``y_d_L``, ``y_d_F``), the lane filter's
+        :attr:`FilteredObserver.features` and h's confidence about its frame
+        (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`). Without ``names``: ``y``
+        itself, or with the lane filter its features."""
+        if not names:
+            perception = self.perception
+            return perception.features if isinstance(perception, FilteredObserver) else y
+        columns: dict[str, FloatArray] = dict(zip(_Y_COLUMNS, y.T, strict=True))
+        if isinstance(self.perception, FilteredObserver):
+            columns.update(zip(FILTERED_Y_COLUMNS, self.perception.features.T, strict=True))
+            learned = self.perception.perception
+        else:
+            learned = self.perception
+        if any(n in CONFIDENCE_COLUMNS for n in names):
+            columns.update(zip(CONFIDENCE_COLUMNS, learned.confidence.T, strict=True))
+        missing = [n for n in names if n not in columns]
+        if missing:
+            raise ConfigError(
+                f"the contract reads {missing}, which this perception does not compute "
+                f"(it gives {sorted(columns)})"
+            )
+        return np.column_stack([columns[n] for n in names])
 
     def forward_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
         """Pass the applied controls on to the lane filter, if there is one."""

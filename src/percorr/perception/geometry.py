@@ -62,6 +62,7 @@ __all__ = [
 ]
 
 LANE_BOTH, LANE_LEFT_ONLY, LANE_RIGHT_ONLY, LANE_NONE = 0, 1, 2, 3
+RESIDUAL_NONE = 10.0  # [m] the fit residual reported when no lane was fitted
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,10 @@ class LaneFit:
             and right boundary in the vehicle frame (the missing one placed a lane width away).
         measured: ``(B, 2) bool`` which boundaries were fitted from their own points.
         n_points: ``(B, 2) int64`` points of each boundary inside the fit range.
+        mass: ``(B, 2) float64`` the lane network's probability mass of those points (the sum
+            of their windowed weights): how much of each boundary the network saw.
+        residual: ``(B,) float64`` [m] weighted RMS lateral distance of the fitted boundaries'
+            points from the fit (``RESIDUAL_NONE`` where no lane was fitted).
     """
 
     theta: FloatArray
@@ -117,6 +122,8 @@ class LaneFit:
     coeffs: FloatArray
     measured: BoolArray
     n_points: IntArray
+    mass: FloatArray
+    residual: FloatArray
 
 
 def _solve(
@@ -229,6 +236,14 @@ def fit_lanes(points: LanePoints, camera: CameraConfig, params: GeometryParams) 
             use[:, 0] & use[:, 1], LANE_BOTH, np.where(use[:, 0], LANE_LEFT_ONLY, LANE_RIGHT_ONLY)
         ),
     ).astype(np.int64)
+    # how well the points of the boundaries used sit on the fit (lateral, in metres)
+    fit_a = np.stack([sol[:, 0], sol[:, 1]], axis=1)[:, :, None]
+    pred = fit_a + sol[:, 2, None, None] * gx + sol[:, 3, None, None] * gx * gx
+    w_used = np.where(use[:, :, None], wt, 0.0)
+    w_sum = w_used.sum(axis=(1, 2))
+    with np.errstate(invalid="ignore"):
+        r2 = np.sum(w_used * (gy - pred) ** 2, axis=(1, 2)) / np.where(w_sum > 0, w_sum, 1.0)
+    residual = np.where(ok & (w_sum > 0) & np.isfinite(r2), np.sqrt(r2), RESIDUAL_NONE)
     coeffs = np.zeros((b, 2, 3))
     coeffs[:, 0, 0], coeffs[:, 1, 0] = a_l, a_r
     coeffs[:, :, 1] = slope[:, None]
@@ -242,6 +257,8 @@ def fit_lanes(points: LanePoints, camera: CameraConfig, params: GeometryParams) 
         coeffs=coeffs,
         measured=use & ok[:, None],
         n_points=n_pts,
+        mass=wt.sum(axis=2),
+        residual=np.asarray(residual, dtype=np.float64),
     )
 
 

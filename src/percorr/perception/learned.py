@@ -31,6 +31,7 @@ import torch
 from percorr.errors import ConfigError
 from percorr.perception.detector import Detections, DetectorParams, decode_detections
 from percorr.perception.geometry import (
+    LANE_BOTH,
     GeometryParams,
     LaneFit,
     fit_lanes,
@@ -45,7 +46,22 @@ from percorr.sim.camera import CameraConfig, Frame
 from percorr.sim.world import World, WorldView
 from percorr.types import OBS_DIM, Y_D_F, Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
 
-__all__ = ["LearnedObserver", "LearnedPerception", "PerceptionResult"]
+__all__ = [
+    "CONFIDENCE_COLUMNS",
+    "LearnedObserver",
+    "LearnedPerception",
+    "PerceptionResult",
+    "confidence_features",
+]
+
+# What h knows about itself on each frame, from the image alone (:func:`confidence_features`).
+CONFIDENCE_COLUMNS: Final = (
+    "c_lane_mass",
+    "c_lane_points",
+    "c_lane_both",
+    "c_lane_residual",
+    "c_det_conf",
+)
 
 
 @dataclass(frozen=True)
@@ -172,6 +188,24 @@ class LearnedPerception:
         return self.perceive(rgb, depth).y
 
 
+def confidence_features(result: PerceptionResult) -> FloatArray:
+    """``(B, 5)`` what h computed about its own frame (:data:`CONFIDENCE_COLUMNS`): the lane
+    network's probability mass inside the fit range, ``log(1 + mass)`` summed over both
+    boundaries; the number of lane points in that range; 1 where both boundaries were fitted;
+    the lane fit's residual [m]; the detector's confidence in the lead (0: none). All come from
+    the image through the networks; nothing from the true state."""
+    lanes = result.lanes
+    return np.column_stack(
+        [
+            np.log1p(lanes.mass.sum(axis=1)),
+            lanes.n_points.sum(axis=1).astype(np.float64),
+            (lanes.status == LANE_BOTH).astype(np.float64),
+            lanes.residual,
+            result.detections.conf,
+        ]
+    )
+
+
 @dataclass
 class LearnedObserver:
     """``h`` in the closed loop. Uses only ``frame.rgb`` and ``frame.depth`` of the rendered view.
@@ -246,6 +280,13 @@ class LearnedObserver:
         y[~ok, Y_D_L] = self._held[~ok, 1]
         self.last_result = out
         return y
+
+    @property
+    def confidence(self) -> FloatArray:
+        """``(B, 5)`` :func:`confidence_features` of the last step's frames."""
+        if self.last_result is None:
+            return np.zeros((0, len(CONFIDENCE_COLUMNS)))
+        return confidence_features(self.last_result)
 
     @property
     def last_boxes(self) -> FloatArray:

@@ -280,9 +280,11 @@ class MonitoredContract:
     monitor: ConsistencyMonitor
     last_raw: SampleSet | None = None
     x_names: tuple[str, ...] = ()
+    y_names: tuple[str, ...] = ()  # the inner contract's, when it has them
 
     def __post_init__(self) -> None:
         self.x_names = tuple(self.contract.x_names)
+        self.y_names = tuple(getattr(self.contract, "y_names", ()))
 
     def predict_set(self, Y: FloatArray, *, calibrated: bool = True) -> SampleSet:
         self.last_raw = self.contract.predict_set(Y, calibrated=calibrated)
