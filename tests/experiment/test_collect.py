@@ -78,10 +78,15 @@ def small() -> Collection:
 
 def test_plan_sizes_kinds_and_safe_starts() -> None:
     plans = plan_scenes(CONTRACT_WEATHERS, ("T1", "T2", "T3"), 5000, make_rng(0))
-    # 60 weather x track pairs, replicated until >= 4 logged steps per pair: 2 x 60 x 250 steps
-    assert len(plans) == 120
+    # just enough scenes for >= 4 logged steps per pair: 5000 * 4 / 250 steps per scene
+    assert len(plans) == 80
     kinds = [p.kind for p in plans]
-    assert (kinds.count("follow"), kinds.count("approach"), kinds.count("free")) == (60, 30, 30)
+    assert (kinds.count("follow"), kinds.count("approach"), kinds.count("free")) == (40, 20, 20)
+    for w in CONTRACT_WEATHERS:  # every weather: 4 scenes, all three tracks, all three kinds
+        mine = [p for p in plans if p.scenario.weather == w]
+        assert len(mine) == 4
+        assert {p.scenario.track for p in mine} == {"T1", "T2", "T3"}
+        assert {p.kind for p in mine} == {"follow", "approach", "free"}
     assert {p.scenario.controller for p in plans} == {"C1", "C2", "C3"}
     for p in plans:
         sc = p.scenario
@@ -90,7 +95,9 @@ def test_plan_sizes_kinds_and_safe_starts() -> None:
         assert gap >= rss_min_gap(sc.ego_speed, sc.initial_lead_speed) + margin - 1e-9
         if p.kind == "free":
             assert sc.gap > 100.0 and sc.lead.cruise_speed > sc.set_speed
-    assert len(plan_scenes(("W3",), ("T1", "T2", "T3"), 1000, make_rng(1))) == 18
+    assert len(plan_scenes(("W3",), ("T1", "T2", "T3"), 1000, make_rng(1))) == 16
+    # at least one scene per weather, however few the pairs
+    assert len(plan_scenes(CONTRACT_WEATHERS, ("T1",), 10, make_rng(1))) == 20
     assert track_ids(("T3", "T1", "my.toml")) == {"T3": 3, "T1": 1, "my.toml": 102}
 
 
@@ -113,7 +120,7 @@ def test_default_run_covers_the_state_space_and_stays_safe(
     run = collect_run(progress=False)
     cov = run.dataset.info["coverage"]
     assert run.stats["unsafe_episodes"] == 0
-    assert run.stats["valid_steps"] == 120 * 250
+    assert run.stats["valid_steps"] == 80 * 250
     assert cov["d_L_min"] <= -1.4 and cov["d_L_max"] >= 1.4
     assert cov["theta_min"] <= -0.12 and cov["theta_max"] >= 0.12
     assert cov["share_d_F_below_15"] >= 0.10
@@ -215,6 +222,8 @@ def test_bad_arguments() -> None:
         (["--pairs", "0"], "--pairs"),
         (["--pairs", "-5"], "--pairs"),
         (["--duration", "0"], "duration"),
+        (["--draw-weathers", "-1"], "--draw-weathers"),
+        (["--reach", "1.5"], "--reach"),
         (["--out-is-dir"], "directory"),
         (["--out-missing-folder"], "does not exist"),
     ],
@@ -247,6 +256,22 @@ def test_cli_writes_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     filtered = tmp_path / "Df.parquet"
     code = run_app(["collect", "--out", str(filtered), *args, "--no-progress", "--lane-filter"])
     assert code == 0 and load_dataset(filtered).y_names == FILTERED_Y_COLUMNS
+
+
+def test_cli_draws_scenes_as_files_and_collects_in_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "D.parquet"
+    args = ["--pairs", "20", "--weathers", "CW05", "--tracks", "T1", "--duration", "1"]
+    extra = ["--draw-weathers", "1", "--draw-tracks", "1", "--reach", "0.5", "--no-progress"]
+    assert run_app(["collect", "--out", str(out), *args, *extra]) == 0
+    assert "drew 1 weathers and 1 tracks" in capsys.readouterr().out
+    folder = tmp_path / "D_scenes"
+    w_files = sorted((folder / "weathers").glob("*.toml"))
+    t_files = sorted((folder / "tracks").glob("*.toml"))
+    assert len(w_files) == 1 and len(t_files) == 1
+    info = load_dataset(out).info
+    assert info["weathers"] == ["CW05", "DW000"] and len(info["tracks"]) == 2
 
 
 def test_bench_group_reports_pairs_per_second() -> None:

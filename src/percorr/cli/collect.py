@@ -19,6 +19,17 @@ def collect(
         "", help="Comma-separated presets or weather TOML files (default: CW01..CW20)."
     ),
     tracks: str = typer.Option("T1,T2,T3", help="Comma-separated tracks (names or TOML files)."),
+    draw_weathers: int = typer.Option(
+        0,
+        help="Also draw this many weathers at random in the contract presets' range (at least "
+        "0.15 from every test weather); their TOML files go to OUT's folder, <stem>_scenes/.",
+    ),
+    draw_tracks: int = typer.Option(
+        0, help="Also draw this many tracks (bends of radius 90 m to 1 km, S-curves), as files."
+    ),
+    reach: float = typer.Option(
+        1.0, help="Drawn weathers' share of the presets' fog and rain range (0-1]."
+    ),
     duration: float = typer.Option(12.5, help="Length of every episode [s] (default as for D)."),
     progress: bool = typer.Option(True, help="Show a progress bar on stderr."),
     lane_filter: bool = typer.Option(
@@ -43,6 +54,7 @@ def collect(
         CollectConfig,
         check_writable,
         collect_run,
+        draw_scene_files,
         error_table,
         write_collection,
     )
@@ -55,6 +67,16 @@ def collect(
     chosen_t = parse_names(tracks)
     if not chosen_t:
         fail("--tracks must name at least one track")
+    if draw_weathers < 0 or draw_tracks < 0:
+        fail("--draw-weathers and --draw-tracks must be >= 0")
+    if not 0.0 < reach <= 1.0:
+        fail(f"--reach must be in (0, 1], got {reach}")
+    if draw_weathers or draw_tracks:
+        folder = path.parent / f"{path.stem}_scenes"
+        dw, dt = draw_scene_files(folder, draw_weathers, draw_tracks, seed, reach=reach)
+        chosen_w += dw
+        chosen_t += dt
+        typer.echo(f"drew {len(dw)} weathers and {len(dt)} tracks into {folder}")
     config = CollectConfig(duration=duration)
     t0 = time.perf_counter()
     run = collect_run(

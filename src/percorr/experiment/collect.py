@@ -82,6 +82,7 @@ __all__ = [
     "collect_pairs",
     "collect_run",
     "coverage",
+    "draw_scene_files",
     "error_table",
     "observation_errors",
     "plan_scenes",
@@ -250,47 +251,46 @@ def plan_scenes(
     rng: np.random.Generator,
     config: CollectConfig = CollectConfig(),
 ) -> list[ScenePlan]:
-    """The scenes of one run: every weather x track, repeated until the run has at least
-    ``config.oversample * n_pairs`` steps; kinds rotate so each is a third of the scenes."""
+    """The scenes of one run: as many as give ``config.oversample * n_pairs`` steps (at least
+    one per weather), weathers in turn; each weather's scenes go through the tracks in turn and
+    through the kinds (half ``follow``), so that every weather gets every track and kind as soon
+    as it has enough scenes."""
     ws, lengths = _resolve(weathers, tracks)
     ids = track_ids(tracks)
-    combos = len(ws) * len(tracks)
     steps = max(round(config.duration / DT), 1)
-    replicas = max(1, math.ceil(config.oversample * n_pairs / (combos * steps)))
+    n_scenes = max(len(ws), math.ceil(config.oversample * n_pairs / steps))
     plans: list[ScenePlan] = []
-    for rep in range(replicas):
-        for wi, w_name in enumerate(weathers):
-            for ti, t_name in enumerate(tracks):
-                k = len(plans)
-                kind = _KIND_CYCLE[(wi * len(tracks) + ti + rep) % len(_KIND_CYCLE)]
-                set_speed = _u(rng, config.min_set_speed, config.max_set_speed)
-                lead, gap, v_lead, ego, margin = _lead_and_gap(
-                    kind, rng, set_speed, config.duration
-                )
-                heading = _u(rng, -config.max_heading, config.max_heading)
-                offset = _u(rng, -config.max_offset, config.max_offset)
-                if offset * heading > 0:  # heading outwards: start nearer the centre
-                    offset *= 0.3
-                room = lengths[ti] - config.duration * max(set_speed, ego) - 10.0
-                start = _u(rng, 0.0, max(room, 0.0))
-                ctrl = _CONTROLLERS[int(rng.integers(len(_CONTROLLERS)))]
-                sc = Scenario(
-                    name=f"collect-{k:04d}-{w_name}-{t_name}-{kind}",
-                    track=t_name,
-                    weather=w_name,
-                    controller=ctrl,
-                    lead=lead,
-                    ego_speed=ego,
-                    lead_speed=v_lead,
-                    gap=gap,
-                    ego_start=start,
-                    ego_offset=offset,
-                    ego_heading=heading,
-                    set_speed=set_speed,
-                    timeout=config.duration,
-                    seed=k,
-                )
-                plans.append(ScenePlan(sc, f"{ctrl}:{margin:g}", kind, wi, ids[t_name]))
+    for k in range(n_scenes):
+        wi, rep = k % len(ws), k // len(ws)
+        ti = (wi + rep) % len(tracks)
+        w_name, t_name = weathers[wi], tracks[ti]
+        kind = _KIND_CYCLE[(wi + rep) % len(_KIND_CYCLE)]
+        set_speed = _u(rng, config.min_set_speed, config.max_set_speed)
+        lead, gap, v_lead, ego, margin = _lead_and_gap(kind, rng, set_speed, config.duration)
+        heading = _u(rng, -config.max_heading, config.max_heading)
+        offset = _u(rng, -config.max_offset, config.max_offset)
+        if offset * heading > 0:  # heading outwards: start nearer the centre
+            offset *= 0.3
+        room = lengths[ti] - config.duration * max(set_speed, ego) - 10.0
+        start = _u(rng, 0.0, max(room, 0.0))
+        ctrl = _CONTROLLERS[int(rng.integers(len(_CONTROLLERS)))]
+        sc = Scenario(
+            name=f"collect-{k:04d}-{Path(w_name).stem}-{Path(t_name).stem}-{kind}",
+            track=t_name,
+            weather=w_name,
+            controller=ctrl,
+            lead=lead,
+            ego_speed=ego,
+            lead_speed=v_lead,
+            gap=gap,
+            ego_start=start,
+            ego_offset=offset,
+            ego_heading=heading,
+            set_speed=set_speed,
+            timeout=config.duration,
+            seed=k,
+        )
+        plans.append(ScenePlan(sc, f"{ctrl}:{margin:g}", kind, wi, ids[t_name]))
     return plans
 
 
@@ -519,6 +519,32 @@ def collect_pairs(
     return collect_run(
         n_pairs, weathers, tracks, seed, progress, config, lane_filter, confidence
     ).dataset
+
+
+def draw_scene_files(
+    folder: str | Path,
+    n_weathers: int,
+    n_tracks: int,
+    seed: int = 0,
+    *,
+    reach: float = 1.0,
+) -> tuple[list[str], list[str]]:
+    """Draw weathers and tracks (:mod:`percorr.sim.draw`) from ``seed`` and write them as TOML
+    files into ``folder`` (``weathers/DW000.toml``, ``tracks/DT000.toml``, ...); returns their
+    paths, to pass as ``weathers=`` and ``tracks=`` of :func:`collect_run` beside presets."""
+    from percorr.sim.draw import draw_tracks, draw_weathers, write_track_toml, write_weather_toml
+
+    root = Path(folder)
+    rng = make_rng(np.random.SeedSequence([int(seed), 0xD4A3]))
+    ws = draw_weathers(n_weathers, rng, reach=reach)
+    ts = draw_tracks(n_tracks, rng)
+    if ws:
+        (root / "weathers").mkdir(parents=True, exist_ok=True)
+    if ts:
+        (root / "tracks").mkdir(parents=True, exist_ok=True)
+    w_paths = [str(write_weather_toml(w, root / "weathers" / f"{w.name}.toml")) for w in ws]
+    t_paths = [str(write_track_toml(t, root / "tracks" / f"{t.name}.toml")) for t in ts]
+    return w_paths, t_paths
 
 
 def check_writable(path: str | Path) -> Path:

@@ -45,6 +45,7 @@ from percorr.perception.weights import load_weights
 from percorr.sim.camera import CameraConfig, Frame
 from percorr.sim.world import World, WorldView
 from percorr.types import OBS_DIM, Y_D_F, Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
+from percorr.util.threads import one_torch_thread
 
 __all__ = [
     "CONFIDENCE_COLUMNS",
@@ -164,7 +165,8 @@ class LearnedPerception:
         if dep.shape != np.shape(rgb)[:3]:
             raise ConfigError(f"depth {dep.shape} does not match the images {np.shape(rgb)[:3]}")
         det, prob_t = self.run_networks(rgb)
-        return self.decode(det, prob_t, dep)
+        with one_torch_thread():
+            return self.decode(det, prob_t, dep)
 
     def decode(
         self, det: torch.Tensor, prob_t: torch.Tensor, depth: np.ndarray
@@ -256,9 +258,10 @@ class LearnedObserver:
             det_b, prob_b = self.perception.run_networks(second.rgb)
             det_a, prob_a = pending.result()
             frame = _concat_frames(first, second)
-            out = self.perception.decode(
-                torch.cat([det_a, det_b]), torch.cat([prob_a, prob_b]), frame.depth
-            )
+            with one_torch_thread():  # short elementwise work: see one_torch_thread
+                out = self.perception.decode(
+                    torch.cat([det_a, det_b]), torch.cat([prob_a, prob_b]), frame.depth
+                )
         y = self._hold(out)
         return y, frame if need_frame else None
 

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["one_blas_thread", "one_thread"]
+__all__ = ["one_blas_thread", "one_thread", "one_torch_thread"]
 
 
 _CACHE: dict[int, ThreadpoolController] = {}
@@ -38,6 +38,24 @@ def one_blas_thread() -> Iterator[None]:
     """Run the block with the BLAS library on one thread; restored afterwards."""
     with _controller().limit(limits=1, user_api="blas"):
         yield
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block on one torch thread (restored afterwards). For short elementwise work in a
+    loop: on a busy machine torch's thread pool waits for a core it shares with other work, and
+    a 1 ms copy then takes several. Elementwise results do not depend on the thread count."""
+    import torch
+
+    old = torch.get_num_threads()
+    if old == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 @contextmanager
