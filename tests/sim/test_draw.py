@@ -3,6 +3,8 @@ reproducible from the generator, and written as files every command reads back."
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -67,7 +69,7 @@ def test_tracks_have_the_length_bounded_curvature_and_no_jumps() -> None:
         for s in segs:
             assert abs(s.curvature_start) <= 1.0 / MIN_RADIUS + 1e-12
             assert abs(s.curvature_end) <= 1.0 / MIN_RADIUS + 1e-12
-        for s0, s1 in zip(segs, segs[1:], strict=False):
+        for s0, s1 in itertools.pairwise(segs):
             assert s1.curvature_start == pytest.approx(s0.curvature_end, abs=1e-12)
         assert segs[0].kind == "straight"
         bent += any(s.kind == "arc" for s in segs)
