@@ -41,8 +41,9 @@ def collect(
     confidence: bool = typer.Option(
         False,
         "--confidence",
-        help="Also log what h computes about each frame as y columns: c_lane_mass, "
-        "c_lane_points, c_lane_both, c_lane_residual, c_det_conf (for contracts that read them).",
+        help="Also log what h knows about each frame as y columns: c_lane_mass, "
+        "c_lane_points, c_lane_both, c_lane_residual, c_det_conf, c_img_brightness, "
+        "c_img_contrast, c_img_edges, c_lead_frames, c_lead_last (for contracts that read them).",
     ),
 ) -> None:
     """Collect the data set D of a contract (Parquet).

@@ -20,6 +20,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +45,16 @@ from percorr.perception.onnx_runtime import OnnxNetworks
 from percorr.perception.weights import load_weights
 from percorr.sim.camera import CameraConfig, Frame
 from percorr.sim.world import World, WorldView
-from percorr.types import OBS_DIM, Y_D_F, Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
+from percorr.types import (
+    OBS_DIM,
+    Y_D_F,
+    Y_D_L,
+    Y_THETA,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    lead_seen,
+)
 from percorr.util.threads import one_torch_thread
 
 __all__ = [
@@ -53,15 +63,23 @@ __all__ = [
     "LearnedPerception",
     "PerceptionResult",
     "confidence_features",
+    "image_statistics",
 ]
 
 # What h knows about itself on each frame, from the image alone (:func:`confidence_features`).
+LEAD_MEMORY: Final = 100  # [frames] cap of c_lead_frames: "not seen for this long, or never"
+LEAD_CAP: Final = 100.0  # [m] cap of c_lead_last (the contracts' gap cap)
 CONFIDENCE_COLUMNS: Final = (
     "c_lane_mass",
     "c_lane_points",
     "c_lane_both",
     "c_lane_residual",
     "c_det_conf",
+    "c_img_brightness",
+    "c_img_contrast",
+    "c_img_edges",
+    "c_lead_frames",
+    "c_lead_last",
 )
 
 
@@ -75,12 +93,15 @@ class PerceptionResult:
         detections: the detector's boxes and confidences (pixel coordinates).
         lanes: the lane fit (coefficients, which boundaries were found).
         lane_prob: ``(B, 2, H/2, W/2) float32`` left / right boundary probabilities.
+        image: ``(B, 3)`` :func:`image_statistics` of the frames, or ``None`` (not computed:
+            :attr:`LearnedObserver.confidence` computes them when asked).
     """
 
     y: FloatArray
     detections: Detections
     lanes: LaneFit
     lane_prob: np.ndarray
+    image: FloatArray | None = None
 
 
 class LearnedPerception:
@@ -190,13 +211,43 @@ class LearnedPerception:
         return self.perceive(rgb, depth).y
 
 
-def confidence_features(result: PerceptionResult) -> FloatArray:
-    """``(B, 5)`` what h computed about its own frame (:data:`CONFIDENCE_COLUMNS`): the lane
+def image_statistics(rgb: np.ndarray) -> FloatArray:
+    """``(B, 3)`` how much the camera sees, per frame ``rgb (B, H, W, 3) uint8``: the mean
+    luminance and its standard deviation (0-255; night and fog lower them), and the mean
+    absolute difference of horizontally neighbouring luminance values (fog, rain and darkness
+    wash the edges out). Luminance is ``(77 R + 150 G + 29 B) >> 8`` in integers and every sum is
+    an exact integer, so a frame's statistics do not depend on the frames beside it."""
+    img = np.asarray(rgb)
+    if img.ndim != 4 or img.shape[-1] != 3 or img.dtype != np.uint8:
+        raise ConfigError(f"images must be (B, H, W, 3) uint8, got {img.shape} {img.dtype}")
+    c = img.astype(np.uint16)  # 255 * (77 + 150 + 29) = 65280 fits
+    lum = ((77 * c[..., 0] + 150 * c[..., 1] + 29 * c[..., 2]) >> 8).astype(np.int32)
+    n = lum.shape[1] * lum.shape[2]
+    s1 = lum.sum(axis=(1, 2), dtype=np.int64)
+    s2 = (lum * lum).sum(axis=(1, 2), dtype=np.int64)
+    edges = np.abs(np.diff(lum, axis=2)).sum(axis=(1, 2), dtype=np.int64)
+    mean = s1 / n
+    var = np.maximum(s2 / n - mean * mean, 0.0)
+    return np.column_stack([mean, np.sqrt(var), edges / (lum.shape[1] * (lum.shape[2] - 1))])
+
+
+def confidence_features(
+    result: PerceptionResult, lead_history: FloatArray | None = None
+) -> FloatArray:
+    """``(B, 10)`` what h computed about its own frame (:data:`CONFIDENCE_COLUMNS`): the lane
     network's probability mass inside the fit range, ``log(1 + mass)`` summed over both
     boundaries; the number of lane points in that range; 1 where both boundaries were fitted;
-    the lane fit's residual [m]; the detector's confidence in the lead (0: none). All come from
-    the image through the networks; nothing from the true state."""
+    the lane fit's residual [m]; the detector's confidence in the lead (0: none); and the
+    frame's :func:`image_statistics` (brightness, contrast, edges); and ``lead_history``
+    ``(B, 2)``, what h's own past outputs say of the lead (:attr:`LearnedObserver.confidence`:
+    frames since h last reported it, capped at :data:`LEAD_MEMORY`, and the gap it reported
+    then, capped at 100 m; ``(LEAD_MEMORY, 100)`` when not given). All come from the images;
+    nothing from the true state."""
     lanes = result.lanes
+    b = result.y.shape[0]
+    image = result.image if result.image is not None else np.zeros((b, 3))
+    if lead_history is None:
+        lead_history = np.tile([float(LEAD_MEMORY), LEAD_CAP], (b, 1))
     return np.column_stack(
         [
             np.log1p(lanes.mass.sum(axis=1)),
@@ -204,6 +255,8 @@ def confidence_features(result: PerceptionResult) -> FloatArray:
             (lanes.status == LANE_BOTH).astype(np.float64),
             lanes.residual,
             result.detections.conf,
+            image,
+            lead_history,
         ]
     )
 
@@ -220,6 +273,9 @@ class LearnedObserver:
     perception: LearnedPerception
     name: str = "learned"
     last_result: PerceptionResult | None = field(default=None, init=False)
+    _last_rgb: np.ndarray | None = field(default=None, init=False, repr=False)
+    # per scene: frames since h last reported a lead, and the gap it reported then
+    _lead: FloatArray = field(default_factory=lambda: np.zeros((0, 2)), init=False, repr=False)
     _held: FloatArray = field(default_factory=lambda: np.zeros((0, 2)), init=False)
     _has_lane: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool), init=False)
 
@@ -227,12 +283,16 @@ class LearnedObserver:
         self._held = np.zeros((batch, 2))
         self._has_lane = np.zeros(batch, dtype=bool)
         self.last_result = None
+        self._last_rgb = None
+        self._lead = np.tile([float(LEAD_MEMORY), LEAD_CAP], (batch, 1))
 
     def select(self, rows: IntArray) -> None:
         """Keep the scenes ``rows`` (in that order); the others leave the batch."""
         self._held = self._held[rows]
         self._has_lane = self._has_lane[rows]
         self.last_result = None
+        self._last_rgb = None
+        self._lead = self._lead[rows]
 
     def observe(
         self, world: World | WorldView, need_frame: bool
@@ -263,13 +323,16 @@ class LearnedObserver:
                     torch.cat([det_a, det_b]), torch.cat([prob_a, prob_b]), frame.depth
                 )
         y = self._hold(out)
+        self._last_rgb = frame.rgb
         return y, frame if need_frame else None
 
     def observe_images(self, rgb: np.ndarray, depth: np.ndarray) -> FloatArray:
         """``y (B, 3)`` for one step's camera images ``rgb (B, H, W, 3) uint8`` and ``depth
         (B, H, W) float32`` [m], holding the last lane estimate of a scene whose boundaries are
         both lost (what :meth:`observe` does with the world's rendered frame)."""
-        return self._hold(self.perception.perceive(rgb, depth))
+        y = self._hold(self.perception.perceive(rgb, depth))
+        self._last_rgb = np.asarray(rgb)
+        return y
 
     def _hold(self, out: PerceptionResult) -> FloatArray:
         """``y`` of ``out`` with the last valid lane estimate of scenes whose lanes are lost."""
@@ -281,15 +344,22 @@ class LearnedObserver:
         self._has_lane |= ok
         y[~ok, Y_THETA] = self._held[~ok, 0]
         y[~ok, Y_D_L] = self._held[~ok, 1]
+        seen = lead_seen(y)
+        self._lead[:, 0] = np.where(seen, 0.0, np.minimum(self._lead[:, 0] + 1.0, LEAD_MEMORY))
+        self._lead[seen, 1] = np.minimum(y[seen, Y_D_F], LEAD_CAP)
         self.last_result = out
         return y
 
     @property
     def confidence(self) -> FloatArray:
-        """``(B, 5)`` :func:`confidence_features` of the last step's frames."""
+        """``(B, 8)`` :func:`confidence_features` of the last step's frames."""
         if self.last_result is None:
             return np.zeros((0, len(CONFIDENCE_COLUMNS)))
-        return confidence_features(self.last_result)
+        res = self.last_result
+        if res.image is None and self._last_rgb is not None:
+            res = dataclasses.replace(res, image=image_statistics(self._last_rgb))
+            self.last_result = res
+        return confidence_features(res, self._lead.copy())
 
     @property
     def last_boxes(self) -> FloatArray:
