@@ -36,6 +36,10 @@ def test_audit_on_the_edge_of_r_finds_the_papers_violations_and_none_for_robust(
         assert r.ci_low <= r.rate <= r.ci_high
     assert by["paper"].violations > 0  # the d_L term picks, the gap pays
     assert by["paper"].gap_exits > 0
+    # robust: the corrector's own control for each pair's set; it flags the pairs no command
+    # saves (outside its guarantee) and keeps both states of every other pair in R
     assert by["robust"].violations == 0
+    assert by["robust"].premise + by["robust"].flagged == 400 == by["robust"].n
+    assert 0 < by["robust"].flagged < 0.2 * 400
     text = audit_table(rows)
     assert text.count("\n") == 2 + len(rows)

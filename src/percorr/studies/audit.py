@@ -11,9 +11,13 @@ proof) leaves ``R`` while the picked one stays. Per controller and per choice:
 * ``channelwise``: the picked state takes the lateral columns of the laterally riskier one and
   the gap of the longitudinally riskier one; the audit asks whether *each* state of the pair
   stays in ``R`` under the action taken for that mix;
-* ``robust``: of the two actions (one per state), the one that keeps both states in ``R`` (the
-  nominal, the first state's, when both do); a violation can only be a pair where neither does,
-  which the robust corrector flags and answers with its safe action: counted as ``flagged``.
+* ``robust``: the robust corrector itself (:class:`~percorr.runtime.robust.RobustCorrector`)
+  on the set spanned by the pair (the box over ``theta, d_L, d_F`` with the two states as
+  opposite corners), with h's observation, the controller's memory and the chassis of the first
+  state; both states are stepped with the control it chooses. A pair on which it takes its safe
+  action is ``flagged`` and, as its guarantee does not cover it, counts as a failed premise;
+  a violation is an unflagged pair of which a state leaves ``R`` (possible through the
+  corrector's documented approximations: the lattice, and the second state's own chassis).
 
 A pair shares the speeds, station, track, lead acceleration and PID integral (what a predicted
 set shares with the true state: the set spans ``theta, d_L, d_F``); ``pairs="global"`` draws the
@@ -25,7 +29,8 @@ mostly the interior, and the edge is where Theorem 1's step is decided.
 
 The premise of Definition 2 is that the action keeps the picked state in ``R``; rows where it
 does not (Assumption 1 failing on a sampled state, rare) are reported as ``premise_failed`` and
-left out of the rate. Rates carry 95 % Clopper-Pearson intervals.
+left out of the rate. For ``robust`` the premise is that the corrector found a control for the
+set (the pair is not flagged). Rates carry 95 % Clopper-Pearson intervals.
 """
 
 from __future__ import annotations
@@ -37,18 +42,43 @@ from typing import Any, Literal
 import numpy as np
 
 from percorr.contracts import clopper_pearson
-from percorr.control import make_controller
+from percorr.contracts.sets import SampleSet
+from percorr.control import make_controller, select_memory
 from percorr.errors import ConfigError
 from percorr.experiment.invariant_set import WorldStepper, consistent_start, sample_in_set
 from percorr.perception.perfect import perfect_observer
 from percorr.rng import make_rng
 from percorr.runtime.invariant import GridInvariantSet
+from percorr.runtime.motion import ChassisTracker
 from percorr.runtime.risk import RiskFunction
+from percorr.runtime.robust import RobustConfig, RobustCorrector
 from percorr.runtime.value import ValueRisk
 from percorr.sim.track import resolve_track
-from percorr.types import D_F, D_L, P_E, P_F, STATE_DIM, THETA, V_F, FloatArray
+from percorr.sim.vehicle import Chassis
+from percorr.types import (
+    D_F,
+    D_L,
+    P_E,
+    P_F,
+    STATE_DIM,
+    THETA,
+    V_E,
+    V_F,
+    BoolArray,
+    FloatArray,
+    IntArray,
+)
 
-__all__ = ["AUDIT_CHOICES", "AUDIT_COLUMNS", "AuditRow", "audit_risk", "audit_table", "step_with"]
+__all__ = [
+    "AUDIT_CHOICES",
+    "AUDIT_COLUMNS",
+    "AuditRow",
+    "audit_pairs",
+    "audit_risk",
+    "audit_table",
+    "robust_controls",
+    "step_with",
+]
 
 AUDIT_CHOICES = ("paper", "value", "channelwise", "robust")
 AUDIT_COLUMNS = (
@@ -77,15 +107,15 @@ class AuditRow:
     controller: str
     choice: str
     n: int  # pairs drawn
-    premise: int  # pairs whose picked state stayed in R under its action
-    violations: int  # ... of which the other state (or a member, channelwise) left R
+    premise: int  # pairs whose picked state stayed in R under its action (robust: not flagged)
+    violations: int  # ... of which the other state (a member: channelwise, robust) left R
     rate: float  # violations / premise
     ci_low: float
     ci_high: float
     lateral_exits: int  # violations through R_lat
     gap_exits: int  # violations through R_long
-    premise_failed: int  # pairs whose picked state itself left R (not counted above)
-    flagged: int  # robust: pairs where neither action kept both states in R
+    premise_failed: int  # n - premise: pairs not counted above
+    flagged: int  # robust: pairs on which the robust corrector took its safe action
 
     def as_dict(self) -> dict[str, Any]:
         return {c: getattr(self, c) for c in AUDIT_COLUMNS}
@@ -144,6 +174,56 @@ def _controls(
     start = consistent_start(x, controller, trk, integral, stepper.vehicle, stepper.dt)
     u, _ = ctrl.act(perfect_observer(x), np.maximum(x[:, 2], 0.0), start.memory, stepper.dt)
     return u
+
+
+def robust_controls(
+    x1: FloatArray,
+    x2: FloatArray,
+    controller: str,
+    track: str,
+    integral: FloatArray,
+    stepper: WorldStepper,
+    invariant_set: GridInvariantSet,
+    config: RobustConfig = RobustConfig(),
+) -> tuple[FloatArray, BoolArray]:
+    """The robust corrector's controls ``(N, 3)`` for pairs ``x1, x2 (N, 7)`` and its flag
+    ``(N,)`` (the safe action taken).
+
+    The set is the box spanned by the pair over ``theta, d_L, d_F``; h's observation is
+    ``h*(x1)``, the lead-speed estimate ``v_F`` of ``x1``, and the controller (with the memory
+    :func:`consistent_start` gives ``x1``) is asked about every candidate, as
+    :class:`~percorr.experiment.loops.RobustController` asks it; the corrector's chassis tracker
+    holds ``x1``'s chassis.
+    """
+    n = x1.shape[0]
+    cols = [THETA, D_L, D_F]
+    a, b = x1[:, cols], x2[:, cols]
+    pset = SampleSet(
+        np.stack([a, b], axis=1),
+        np.minimum(a, b),
+        np.maximum(a, b),
+        ("theta", "d_L", "d_F"),
+        np.ones(3),
+        0.0,
+        True,
+    )
+    trk = stepper.world(track, 1).tracks[0]
+    start = consistent_start(x1, controller, trk, integral, stepper.vehicle, stepper.dt)
+    tracker = ChassisTracker(Chassis(stepper.vehicle, stepper.dt))
+    tracker.state = start.ego.copy()
+    tracker.state[:, :3] = 0.0
+    corrector = RobustCorrector(invariant_set, tracker, config)
+    v_e = np.maximum(x1[:, V_E], 0.0)
+    v_f = x1[:, V_F]
+    cands = corrector.candidates(pset, perfect_observer(x1), v_e, v_f)
+    k = corrector.n_candidates
+    obs = cands.observations
+    rows: IntArray = np.tile(np.arange(n), k)
+    u_all, _ = make_controller(controller).act(
+        obs.reshape(k * n, 3), np.tile(v_e, k), select_memory(start.memory, rows), stepper.dt
+    )
+    choice = corrector.decide(cands, obs, u_all.reshape(k, n, 3), v_e, v_f)
+    return choice.controls, choice.safe_action
 
 
 def _pairs(
@@ -206,16 +286,12 @@ def audit_risk(
     around the first: about half the mean set widths the stand-in contract predicts in the test
     weathers W1-W5 with a lead in view (0.19 rad, 1.5 m; d_F about 20 m).
     """
-    unknown = [c for c in choices if c not in AUDIT_CHOICES]
-    if unknown:
-        raise ConfigError(f"unknown audit choice(s) {unknown}; known: {', '.join(AUDIT_CHOICES)}")
+    _check_choices(choices)
     if pairs < 1:
         raise ConfigError(f"pairs must be positive, got {pairs}")
     rng = make_rng(seed)
-    paper, value = RiskFunction.paper(), ValueRisk(invariant_set)
-    stepper = WorldStepper()
-    v_f_max = float(invariant_set.v_f_axis[-1])
     i_max = make_controller(controllers[0]).params.pid.integral_limit
+    stepper = WorldStepper()
     rows: list[AuditRow] = []
     for kind in kinds:
         x1, x2 = _pairs(invariant_set, pairs, rng, kind, halfwidth)
@@ -227,52 +303,97 @@ def audit_risk(
             x[:, P_F] = x[:, P_E] + x[:, D_F]
         acc = rng.uniform(-8.0, 3.5, size=pairs)
         integral = rng.uniform(-i_max, i_max, size=pairs)
-        mix = x1.copy()
-        lat1 = value.lateral(x1) >= value.lateral(x2)
-        long1 = value.longitudinal(x1) >= value.longitudinal(x2)
-        mix[:, [THETA, D_L]] = np.where(lat1[:, None], x1[:, [THETA, D_L]], x2[:, [THETA, D_L]])
-        mix[:, D_F] = np.where(long1, x1[:, D_F], x2[:, D_F])
-        mix[:, P_F] = mix[:, P_E] + mix[:, D_F]
-        for c in controllers:
-            nxt: dict[tuple[str, str], FloatArray] = {}
-            u: dict[str, FloatArray] = {}
-            states = {"x1": x1, "x2": x2, "mix": mix}
-            for name in states:
-                u[name] = np.empty((pairs, 3))
+        rows += audit_pairs(
+            invariant_set,
+            x1,
+            x2,
+            track_idx,
+            acc,
+            integral,
+            kind,
+            controllers,
+            tracks,
+            choices,
+            stepper=stepper,
+        )
+    return rows
+
+
+def _check_choices(choices: Sequence[str]) -> None:
+    unknown = [c for c in choices if c not in AUDIT_CHOICES]
+    if unknown:
+        raise ConfigError(f"unknown audit choice(s) {unknown}; known: {', '.join(AUDIT_CHOICES)}")
+
+
+def audit_pairs(
+    invariant_set: GridInvariantSet,
+    x1: FloatArray,
+    x2: FloatArray,
+    track_idx: IntArray,
+    lead_accel: FloatArray,
+    integral: FloatArray,
+    kind: str = "given",
+    controllers: Sequence[str] = ("C1", "C2", "C3"),
+    tracks: Sequence[str] = ("T1", "T2", "T3"),
+    choices: Sequence[str] = AUDIT_CHOICES,
+    robust: RobustConfig = RobustConfig(),
+    stepper: WorldStepper | None = None,
+) -> list[AuditRow]:
+    """The audit of given pairs ``x1, x2 (N, 7)`` in ``R`` (sharing all but ``theta, d_L,
+    d_F``), on the tracks ``tracks[track_idx]`` ``(N,)``, with lead accelerations [m/s^2] and
+    PID integrals [m] ``(N,)``: one :class:`AuditRow` per controller and choice, labelled
+    ``kind``."""
+    _check_choices(choices)
+    x1 = np.asarray(x1, dtype=np.float64)
+    x2 = np.asarray(x2, dtype=np.float64)
+    n = x1.shape[0]
+    if x2.shape != x1.shape or x1.ndim != 2 or x1.shape[1] != STATE_DIM or n < 1:
+        raise ConfigError(f"pairs must be two (N, {STATE_DIM}) arrays, got {x1.shape}, {x2.shape}")
+    track_idx = np.asarray(track_idx, dtype=np.int64)
+    acc = np.broadcast_to(np.asarray(lead_accel, dtype=np.float64), (n,))
+    integral = np.broadcast_to(np.asarray(integral, dtype=np.float64), (n,))
+    paper, value = RiskFunction.paper(), ValueRisk(invariant_set)
+    stepper = stepper if stepper is not None else WorldStepper()
+    v_f_max = float(invariant_set.v_f_axis[-1])
+    mix = x1.copy()
+    lat1 = value.lateral(x1) >= value.lateral(x2)
+    long1 = value.longitudinal(x1) >= value.longitudinal(x2)
+    mix[:, [THETA, D_L]] = np.where(lat1[:, None], x1[:, [THETA, D_L]], x2[:, [THETA, D_L]])
+    mix[:, D_F] = np.where(long1, x1[:, D_F], x2[:, D_F])
+    mix[:, P_F] = mix[:, P_E] + mix[:, D_F]
+    states = {"x1": x1, "x2": x2, "mix": mix}
+    plan = [("x1", "x1"), ("x2", "x1"), ("x1", "x2"), ("x2", "x2")]
+    plan += [("x1", "mix"), ("x2", "mix"), ("mix", "mix")]
+    if "robust" in choices:
+        plan += [("x1", "robust"), ("x2", "robust")]
+    rows: list[AuditRow] = []
+    for c in controllers:
+        u: dict[str, FloatArray] = {name: np.empty((n, 3)) for name in (*states, "robust")}
+        flagged = np.zeros(n, dtype=bool)
+        for ti, t in enumerate(tracks):
+            r = np.flatnonzero(track_idx == ti)
+            if not r.size:
+                continue
+            for name, x in states.items():
+                u[name][r] = _controls(x[r], c, t, integral[r], stepper)
+            if "robust" in choices:
+                u["robust"][r], flagged[r] = robust_controls(
+                    x1[r], x2[r], c, t, integral[r], stepper, invariant_set, robust
+                )
+        nxt: dict[tuple[str, str], FloatArray] = {}
+        for sname, ctl in plan:
+            out = np.empty((n, STATE_DIM))
             for ti, t in enumerate(tracks):
                 r = np.flatnonzero(track_idx == ti)
-                if not r.size:
-                    continue
-                for name, x in states.items():
-                    u[name][r] = _controls(x[r], c, t, integral[r], stepper)
-            for sname, ctl in (
-                ("x1", "x1"),
-                ("x2", "x1"),
-                ("x1", "x2"),
-                ("x2", "x2"),
-                ("x1", "mix"),
-                ("x2", "mix"),
-                ("mix", "mix"),
-            ):
-                out = np.empty((pairs, STATE_DIM))
-                for ti, t in enumerate(tracks):
-                    r = np.flatnonzero(track_idx == ti)
-                    if r.size:
-                        out[r] = step_with(
-                            states[sname][r],
-                            u[ctl][r],
-                            c,
-                            t,
-                            acc[r],
-                            integral[r],
-                            stepper,
-                            v_f_max,
-                        )
-                nxt[sname, ctl] = out
-            margins = {k: invariant_set.margins(v) for k, v in nxt.items()}
-            inside = {k: (m[0] >= 0.0) & (m[1] >= 0.0) for k, m in margins.items()}
-            for choice in choices:
-                rows.append(_cell(kind, c, choice, x1, x2, paper, value, inside, margins, pairs))
+                if r.size:
+                    out[r] = step_with(
+                        states[sname][r], u[ctl][r], c, t, acc[r], integral[r], stepper, v_f_max
+                    )
+            nxt[sname, ctl] = out
+        margins = {k: invariant_set.margins(v) for k, v in nxt.items()}
+        inside = {k: (m[0] >= 0.0) & (m[1] >= 0.0) for k, m in margins.items()}
+        for choice in choices:
+            rows.append(_cell(kind, c, choice, x1, x2, paper, value, inside, margins, n, flagged))
     return rows
 
 
@@ -287,6 +408,7 @@ def _cell(
     inside: dict[tuple[str, str], np.ndarray],
     margins: dict[tuple[str, str], tuple[FloatArray, FloatArray]],
     n: int,
+    robust_flagged: BoolArray,
 ) -> AuditRow:
     """Count one cell from the stepped pairs (see the module docstring)."""
     flagged = 0
@@ -304,15 +426,12 @@ def _cell(
         bad = premise & ~(in1 & in2)
         lat = np.minimum(margins["x1", "mix"][0], margins["x2", "mix"][0])
         gap = np.minimum(margins["x1", "mix"][1], margins["x2", "mix"][1])
-    else:  # robust: pick an action that keeps both; none -> flagged (safe action)
-        both1 = inside["x1", "x1"] & inside["x2", "x1"]
-        both2 = inside["x1", "x2"] & inside["x2", "x2"]
-        ok = both1 | both2
-        flagged = int((~ok).sum())
-        premise = np.ones(n, dtype=bool)
-        bad = np.zeros(n, dtype=bool)
-        lat = np.zeros(n)
-        gap = np.zeros(n)
+    else:  # robust: its own control for the pair's set; a flagged pair is outside its premise
+        flagged = int(robust_flagged.sum())
+        premise = ~robust_flagged
+        bad = premise & ~(inside["x1", "robust"] & inside["x2", "robust"])
+        lat = np.minimum(margins["x1", "robust"][0], margins["x2", "robust"][0])
+        gap = np.minimum(margins["x1", "robust"][1], margins["x2", "robust"][1])
     k, m = int(bad.sum()), int(premise.sum())
     lo, hi = clopper_pearson(k, m) if m else (float("nan"), float("nan"))
     return AuditRow(
@@ -327,7 +446,7 @@ def _cell(
         ci_high=hi,
         lateral_exits=int((bad & (lat < 0.0)).sum()),
         gap_exits=int((bad & (gap < 0.0)).sum()),
-        premise_failed=int(n - m) if choice != "robust" else 0,
+        premise_failed=int(n - m),
         flagged=flagged,
     )
 
