@@ -44,9 +44,9 @@ def test_user_errors_are_one_line_and_exit_2(
     code = run_app([*argv, *(["--out", str(tmp_path / "o.png")] if argv[0] == "render" else [])])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert err and err[-1].startswith("error: ")
-    assert needle in err[-1]
-    assert not any("Traceback" in line for line in err)
+    assert len(err) == 1, err  # one line, nothing before it
+    assert err[0].startswith("error: ")
+    assert needle in err[0]
 
 
 def test_malformed_track_toml(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

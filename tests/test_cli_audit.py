@@ -26,7 +26,8 @@ def test_user_errors_are_one_line_and_exit_2(
     code = run_app([*argv, "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert err and err[-1].startswith("error: ") and needle in err[-1]
+    assert len(err) == 1, err
+    assert err[0].startswith("error: ") and needle in err[0]
 
 
 def test_theorem1_lane_writes_the_table(tmp_path: Path) -> None:

@@ -196,7 +196,9 @@ def test_a_sweep_with_another_corrector_runs_its_own_loop() -> None:
     assert {r.observer for r in res.rows} == {"corrected-value-monitor"}
 
 
-def test_evaluate_cli_sweeps_batches_and_resumes(tmp_path: Path) -> None:
+def test_evaluate_cli_sweeps_batches_and_resumes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     names = "T1-W3-C1,T2-W6-C2,T3-W1-C3,T1-W6-C2,T2-W2-C1"
     assert run_app(["evaluate", "--scenarios", names, "--out", str(tmp_path / "plain")]) == 0
     args = ["evaluate", "--scenarios", names, "--batch-size", "2", "--out", str(tmp_path / "b")]
@@ -207,8 +209,14 @@ def test_evaluate_cli_sweeps_batches_and_resumes(tmp_path: Path) -> None:
     shutil.rmtree(tmp_path / "plain")
     assert run_app(args) == 0  # resumes from the three checkpoints
     assert read_results_csv(tmp_path / "b" / "results.csv") == plain
-    assert run_app([*args[:-2], "--batch-size", "-1", "--out", str(tmp_path / "x")]) == 2
-    assert run_app([*args, "--backend", "slurm"]) == 2
+    capsys.readouterr()
+    for argv in (
+        [*args[:-2], "--batch-size", "-1", "--out", str(tmp_path / "x")],
+        [*args, "--backend", "slurm"],
+    ):
+        assert run_app(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: "), (argv, err)
 
 
 def test_sweep_rows_in_job_order() -> None:

@@ -314,11 +314,16 @@ def test_falsify_with_a_pluggable_corrector(tmp_path: Path) -> None:
     assert spec.identity()["factory"].endswith("build")
 
 
-def test_falsify_cli_errors(tmp_path: Path) -> None:
+def test_falsify_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     space = tmp_path / "s.toml"
     space.write_text('name = "s"\n[weather]\nfog_density = [0.0, 10.0]\n', "utf-8")
     base = ["falsify", "--space", str(space), "--out", str(tmp_path / "o"), "--budget", "1"]
-    assert run_app([*base, "--samplers", "random,genetic"]) == 2
-    assert run_app([*base, "--observer", "learned", "--contract", "default"]) == 2
-    assert run_app([*base, "--batch", "0"]) == 2
-    assert run_app(["falsify", "--space", str(tmp_path / "none.toml")]) == 2
+    for argv in (
+        [*base, "--samplers", "random,genetic"],
+        [*base, "--observer", "learned", "--contract", "default"],
+        [*base, "--batch", "0"],
+        ["falsify", "--space", str(tmp_path / "none.toml")],
+    ):
+        assert run_app(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: "), (argv, err)
