@@ -287,5 +287,6 @@ def test_cli_rejects_too_few_samples(capsys: pytest.CaptureFixture[str], tmp_pat
     code = run_app(["invariant-set", "--out", str(tmp_path), "--samples", "500"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert err[-1].startswith("error: ") and "at least 10000" in err[-1]
+    assert len(err) == 1, err
+    assert err[0].startswith("error: ") and "at least 10000" in err[0]
     assert not (tmp_path / "invariant_set.npz").exists()

@@ -13,7 +13,9 @@ its controller reach it through small protocols (:class:`ChassisModel`, the cont
 * :class:`EnvironmentMonitor`: the weather inferred online from h's outputs, with the out-of-E'
   flag;
 * invariant sets (:class:`BoxInvariantSet`, :class:`GridInvariantSet` and its file format);
-* :class:`CorrectionPipeline`: contract, monitor and corrector driven step by step.
+* :class:`CorrectionPipeline`: contract, monitor and corrector driven step by step;
+* :class:`SystemSpec`: a system's state layout and constants (lane width, vehicle length, sensor
+  range, "no lead" code); :data:`ACC` is percorr's own, the default wherever one is assumed.
 """
 
 from percorr.runtime.corrector import Correction, RuntimeCorrector, correct
@@ -22,6 +24,7 @@ from percorr.runtime.invariant import (
     BoxInvariantSet,
     GridInvariantSet,
     InvariantSet,
+    check_invariant_set,
     load_invariant_set,
     save_invariant_set,
 )
@@ -36,10 +39,13 @@ from percorr.runtime.motion import ChassisModel, ChassisTracker, MotionBounds, p
 from percorr.runtime.pipeline import AccContext, CorrectionPipeline, PipelineStep
 from percorr.runtime.risk import PAPER_RISK_WEIGHTS, RiskFunction
 from percorr.runtime.robust import RobustCandidates, RobustChoice, RobustConfig, RobustCorrector
+from percorr.runtime.system import ACC, SYSTEM_PRESETS, SystemSpec
 from percorr.runtime.value import ValueCorrector, ValueRisk
 
 __all__ = [
+    "ACC",
     "PAPER_RISK_WEIGHTS",
+    "SYSTEM_PRESETS",
     "AccContext",
     "BoxInvariantSet",
     "ChassisModel",
@@ -63,8 +69,10 @@ __all__ = [
     "RobustConfig",
     "RobustCorrector",
     "RuntimeCorrector",
+    "SystemSpec",
     "ValueCorrector",
     "ValueRisk",
+    "check_invariant_set",
     "correct",
     "load_invariant_set",
     "propagate_box",

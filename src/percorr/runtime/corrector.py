@@ -27,11 +27,20 @@ import numpy as np
 
 from percorr.contracts.sets import Contract, SampleSet
 from percorr.errors import ConfigError
-from percorr.runtime.invariant import BoxInvariantSet, InvariantSet
+from percorr.runtime.invariant import BoxInvariantSet, InvariantSet, check_invariant_set
 from percorr.runtime.risk import RiskFunction
+from percorr.runtime.system import SystemSpec, resolve_system
 from percorr.types import STATE_NAMES, BoolArray, FloatArray, IntArray, observation_from_state
 
-__all__ = ["Contract", "Correction", "RuntimeCorrector", "correct"]
+__all__ = [
+    "Contract",
+    "Correction",
+    "RuntimeCorrector",
+    "check_context",
+    "check_observe",
+    "check_risk",
+    "correct",
+]
 
 Fallback = Literal["riskiest", "observation"]
 
@@ -102,22 +111,122 @@ def correct(
     )
 
 
+def check_risk(risk: object, state_names: Sequence[str]) -> None:
+    """Raise :class:`ConfigError` unless ``risk`` maps ``(B, M, S)`` states of the layout
+    ``state_names`` to ``(B, M)`` values (a ``dim`` attribute, if present, must be ``S``)."""
+    s = len(tuple(state_names))
+    dim = getattr(risk, "dim", None)
+    if dim is not None and dim != s:
+        raise ConfigError(
+            f"the risk function reads {dim} columns, the state has {s} "
+            f"({', '.join(state_names)}): build J over the full state, e.g. "
+            "RiskFunction.paper(system=SystemSpec(...)) for your layout"
+        )
+    if not callable(risk):
+        raise ConfigError(f"the risk function {type(risk).__name__} is not callable")
+    try:
+        out = np.asarray(risk(np.zeros((1, 2, s))))
+    except (ValueError, IndexError, TypeError) as exc:
+        raise ConfigError(
+            f"the risk function fails on (B, M, {s}) states ({', '.join(state_names)}): "
+            f"{type(exc).__name__}: {exc}"
+        ) from None
+    if out.shape != (1, 2):
+        raise ConfigError(
+            f"the risk function must map (B, M, S) states to (B, M) values, got shape "
+            f"{out.shape} for (1, 2, {s})"
+        )
+
+
+def check_observe(observe: Callable[[FloatArray], FloatArray], state_names: Sequence[str]) -> int:
+    """Raise :class:`ConfigError` unless ``observe`` (``h*``) maps ``(B, S)`` states to
+    ``(B, dy)`` observations; returns ``dy``."""
+    s = len(tuple(state_names))
+    try:
+        out = np.asarray(observe(np.zeros((2, s))), dtype=np.float64)
+    except (ValueError, IndexError, TypeError) as exc:
+        raise ConfigError(
+            f"observe= (h*) fails on (B, {s}) states of the columns ({', '.join(state_names)}): "
+            f"{type(exc).__name__}: {exc}. The default h* is percorr's ACC observer over 7 "
+            "columns; pass observe= for your layout (e.g. SystemSpec(...).observe, or a function "
+            "picking the columns your controller reads)"
+        ) from None
+    if out.ndim != 2 or out.shape[0] != 2:
+        raise ConfigError(
+            f"observe= (h*) must map (B, S) states to (B, dy) observations, got shape "
+            f"{out.shape} for B = 2"
+        )
+    return int(out.shape[1])
+
+
+def check_context(
+    context: FloatArray | None,
+    batch: int,
+    state_names: Sequence[str],
+    needed: Sequence[int],
+    covered: Sequence[str],
+) -> FloatArray:
+    """The context as a ``(B, S)`` float array, or :class:`ConfigError` saying what to pass.
+
+    ``needed``: the columns the corrector reads from the context (those the contract does not
+    predict); NaN or infinity there is an error (every candidate would fall outside ``R``).
+    """
+    names = tuple(state_names)
+    s = len(names)
+    if context is None:
+        raise ConfigError(
+            f"the contract covers only {list(covered)}; pass context= (B, {s}) states for the "
+            f"other columns {[names[i] for i in needed]} (what the car knows: odometry, its "
+            "own estimates; never the true state)"
+        )
+    base = np.asarray(context, dtype=np.float64)
+    if base.shape != (batch, s):
+        raise ConfigError(
+            f"context must have shape {(batch, s)} (one row per observation, one column per "
+            f"state column {list(names)}), got {base.shape}"
+        )
+    if needed:
+        part = base[:, list(needed)]
+        bad = ~np.isfinite(part)
+        if bad.any():
+            cols = sorted({names[needed[int(j)]] for j in np.nonzero(bad.any(axis=0))[0]})
+            rows = int(bad.any(axis=1).sum())
+            raise ConfigError(
+                f"context holds NaN or infinity in the column(s) {cols} ({rows} row(s)); R and J "
+                "read every state column the contract does not predict, so each such row would "
+                "fall back: pass the car's own value there (or any finite value for a column "
+                "R and J ignore)"
+            )
+    return base
+
+
 class RuntimeCorrector:
     """``y -> y_hat = h*(C_J(M^-1(y)))`` for a contract, an invariant set and a risk function.
 
     Args:
         contract: any :class:`Contract` (a fitted estimator or an exact contract).
         invariant_set: ``R`` over the full state (``S = len(state_names)`` columns).
-        risk: ``J`` over the full state (default: the paper's).
-        state_names: names of the full state columns (default: :data:`percorr.types.STATE_NAMES`);
-            the contract's ``x_names`` must be among them.
+        risk: ``J`` over the full state (default: the paper's for the system,
+            :meth:`RiskFunction.paper`; see its warning).
+        system: the layout and constants (:class:`~percorr.runtime.system.SystemSpec` or a
+            preset name); gives the defaults of ``state_names``, ``observe`` and ``risk``.
+            Without it the defaults are the ``"acc"`` preset's, and a ``state_names`` other
+            than the ACC's needs ``risk=`` and ``observe=`` (a :class:`ConfigError` says so).
+        state_names: names of the full state columns (default: the system's); the contract's
+            ``x_names`` must be among them.
         candidates: ``"hull"`` (samples + riskiest box points, default) or ``"samples"``.
         fallback: ``"riskiest"`` or ``"observation"``.
-        observe: the perfect observer ``h*`` mapping ``(B, S)`` states to observations.
+        observe: the perfect observer ``h*`` mapping ``(B, S)`` states to observations
+            (default: the system's).
         calibrated: use the conformally calibrated set (estimators only).
 
     State columns the contract does not cover (e.g. ego speed from odometry) are taken from the
-    ``context`` state passed to :meth:`correct`.
+    ``context`` state passed to :meth:`correct`: ``(B, S)``, finite in those columns.
+
+    Checked when built (each a :class:`ConfigError` that says what to pass): the contract's
+    columns are state columns, ``R`` takes ``(N, S)`` states (:func:`check_invariant_set`),
+    ``J`` reads ``S`` columns (:func:`check_risk`), ``observe`` takes ``(B, S)`` states
+    (:func:`check_observe`).
 
     Example::
 
@@ -131,30 +240,57 @@ class RuntimeCorrector:
         invariant_set: InvariantSet,
         risk: RiskFunction | None = None,
         *,
-        state_names: Sequence[str] = STATE_NAMES,
+        system: SystemSpec | str | None = None,
+        state_names: Sequence[str] | None = None,
         candidates: Literal["hull", "samples"] = "hull",
         fallback: Fallback = "riskiest",
-        observe: Callable[[FloatArray], FloatArray] = observation_from_state,
+        observe: Callable[[FloatArray], FloatArray] | None = None,
         calibrated: bool = True,
     ) -> None:
+        spec = resolve_system("acc" if system is None else system)
+        names = tuple(state_names) if state_names is not None else spec.state_names
+        if system is None and names != STATE_NAMES:
+            lacking = [a for a, v in (("risk=", risk), ("observe=", observe)) if v is None]
+            if lacking:
+                raise ConfigError(
+                    f"the state {list(names)} is not percorr's ACC layout, so the ACC defaults "
+                    f"do not apply: pass {' and '.join(lacking)} (or system=SystemSpec(...) "
+                    "naming your layout and constants)"
+                )
+        if observe is None:
+            observe = observation_from_state if spec.is_acc else spec.observe
+        self.system = spec
         self.contract = contract
         self.invariant_set = invariant_set
-        self.risk = risk if risk is not None else RiskFunction.paper()
-        self.state_names = tuple(state_names)
-        if self.risk.dim != len(self.state_names):
-            raise ConfigError(
-                f"risk function has {self.risk.dim} columns, the state has {len(self.state_names)}"
-            )
+        self.state_names = names
         missing = [c for c in contract.x_names if c not in self.state_names]
         if missing:
             raise ConfigError(
-                f"contract columns {missing} are not state columns {list(self.state_names)}"
+                f"contract columns {missing} are not state columns {list(self.state_names)} "
+                "(pass state_names= naming the full state)"
             )
+        if risk is None:
+            if names != spec.state_names:
+                raise ConfigError(
+                    f"no default risk for the state {list(names)}: pass risk= "
+                    "(e.g. RiskFunction.paper(system=SystemSpec(state_names=...)))"
+                )
+            risk = RiskFunction.paper(system=spec)
+        self.risk = risk
+        check_risk(self.risk, self.state_names)
+        check_invariant_set(invariant_set, self.state_names)
+        check_observe(observe, self.state_names)
         if candidates not in ("hull", "samples"):
             raise ConfigError(f"candidates must be 'hull' or 'samples', got {candidates!r}")
+        if candidates == "hull" and not callable(getattr(self.risk, "riskiest_point", None)):
+            raise ConfigError(
+                f"candidates='hull' needs a risk with riskiest_point() (a RiskFunction); "
+                f"{type(self.risk).__name__} has none: pass candidates='samples'"
+            )
         if fallback not in ("riskiest", "observation"):
             raise ConfigError(f"fallback must be 'riskiest' or 'observation', got {fallback!r}")
         cols = [self.state_names.index(c) for c in contract.x_names]
+        self._needed = [i for i in range(len(self.state_names)) if i not in set(cols)]
         self.full = len(set(cols)) == len(self.state_names)
         run = cols == list(range(cols[0], cols[0] + len(cols)))
         self.cols: np.ndarray | slice = (
@@ -173,15 +309,8 @@ class RuntimeCorrector:
         extra = 0 if self.candidates == "samples" else (2 if self._box is not None else 1)
         if self.full:
             base = np.empty((b, s))
-        elif context is None:
-            raise ConfigError(
-                "the contract covers only "
-                f"{list(pset.names)}; pass context= states for the other columns"
-            )
         else:
-            base = np.asarray(context, dtype=np.float64)
-            if base.shape != (b, s):
-                raise ConfigError(f"context must have shape {(b, s)}, got {base.shape}")
+            base = check_context(context, b, self.state_names, self._needed, pset.names)
         cand = np.empty((b, n + extra, s))
         cand[...] = base[:, None, :]
         cols = self.cols

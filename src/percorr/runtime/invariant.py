@@ -6,11 +6,15 @@
 file format. All of it is numpy only, so a deployed corrector loads and uses the project's R
 without the simulator.
 
-``GridInvariantSet`` reads the state columns ``(v_E, v_F, theta, d_L, d_F)`` of ``x = (p_E, p_F,
-v_E, v_F, theta, d_L, d_F)``; ``p_E`` and ``p_F`` are free. A state is in R when its lateral value
-(interpolated on a ``(d_L, theta)`` table) is at most ``lateral_level`` and its bumper gap
-``d_F - W`` is at least the required gap (interpolated on a ``(v_E, v_F)`` table) plus
-``gap_margin``.
+``GridInvariantSet`` reads the state columns ``(v_E, v_F, theta, d_L, d_F)`` of the state, by
+name: by default of percorr's ``x = (p_E, p_F, v_E, v_F, theta, d_L, d_F)`` (``state_names=``
+gives another layout holding those five columns); the other columns are free. A state is in R
+when its lateral value (interpolated on a ``(d_L, theta)`` table) is at most ``lateral_level``
+and its bumper gap ``d_F - W`` is at least the required gap (interpolated on a ``(v_E, v_F)``
+table) plus ``gap_margin``.
+
+:func:`check_invariant_set` is what the correctors run when they are built: ``R`` must take
+``(N, S)`` states of their layout and answer ``(N,)`` booleans.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from percorr.types import (
     D_F,
     D_L,
     LANE_WIDTH,
-    STATE_DIM,
+    STATE_NAMES,
     THETA,
     V_E,
     V_F,
@@ -44,6 +48,7 @@ __all__ = [
     "BoxInvariantSet",
     "GridInvariantSet",
     "InvariantSet",
+    "check_invariant_set",
     "interpolate_grid",
     "load_invariant_set",
     "multilinear_stencil",
@@ -117,16 +122,30 @@ class InvariantSet(Protocol):
     """A (control) invariant set ``R`` inside the safe states.
 
     ``contains(x)`` takes ``(N, S) float64`` states (S = 7 for the ACC layout of
-    :mod:`percorr.types`) and returns ``(N,) bool``.
+    :mod:`percorr.types`, else the corrector's ``state_names``) and returns ``(N,) bool``. A set
+    may also name its columns in a ``state_names`` attribute; the correctors then check them
+    against their own layout.
     """
 
     def contains(self, x: FloatArray) -> BoolArray: ...
 
 
 class BoxInvariantSet:
-    """``R = {x : lower <= x <= upper}`` (closed box; ``+-inf`` leaves a column free)."""
+    """``R = {x : lower <= x <= upper}`` (closed box; ``+-inf`` leaves a column free).
 
-    def __init__(self, lower: Sequence[float] | FloatArray, upper: Sequence[float] | FloatArray):
+    Args:
+        lower: ``(S,)`` lower bounds over the **full** state (one per state column, not only
+            the contract's columns).
+        upper: ``(S,)`` upper bounds, likewise.
+        state_names: optional names of the ``S`` columns, checked against a corrector's layout.
+    """
+
+    def __init__(
+        self,
+        lower: Sequence[float] | FloatArray,
+        upper: Sequence[float] | FloatArray,
+        state_names: Sequence[str] | None = None,
+    ):
         lo = np.asarray(lower, dtype=np.float64)
         hi = np.asarray(upper, dtype=np.float64)
         if lo.ndim != 1 or lo.shape != hi.shape or lo.size == 0:
@@ -135,16 +154,75 @@ class BoxInvariantSet:
             )
         if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
             raise ConfigError("box bounds must satisfy lower <= upper (no NaN)")
+        if state_names is not None and len(tuple(state_names)) != lo.size:
+            raise ConfigError(
+                f"{len(tuple(state_names))} state names for a box of {lo.size} columns"
+            )
         self.lower = lo
         self.upper = hi
+        self.state_names = None if state_names is None else tuple(state_names)
+
+    @property
+    def dim(self) -> int:
+        """``S``, the number of state columns the box bounds."""
+        return int(self.lower.size)
 
     def contains(self, x: FloatArray) -> BoolArray:
         """``(N, S) -> (N,) bool`` (any leading shape works)."""
         x = np.asarray(x, dtype=np.float64)
+        if x.shape[-1] != self.lower.size:
+            raise ConfigError(
+                f"the box R bounds {self.lower.size} state columns, got states of shape {x.shape}"
+            )
         return np.asarray(np.all((x >= self.lower) & (x <= self.upper), axis=-1))
 
     def __repr__(self) -> str:
         return f"BoxInvariantSet(lower={self.lower.tolist()}, upper={self.upper.tolist()})"
+
+
+def check_invariant_set(invariant_set: object, state_names: Sequence[str]) -> None:
+    """Raise :class:`ConfigError` unless ``invariant_set`` takes ``(N, S)`` states of the
+    layout ``state_names`` and answers ``(N,)`` booleans (what the correctors need).
+
+    Checked: a ``contains`` method; the set's own ``state_names`` (if it has them) equal to the
+    layout; a box of ``S`` columns; and a trial call on two states of zeros.
+    """
+    names = tuple(state_names)
+    s = len(names)
+    if not callable(getattr(invariant_set, "contains", None)):
+        raise ConfigError(
+            f"the invariant set {type(invariant_set).__name__} has no contains(x) method "
+            "(R must map (N, S) states to (N,) bool)"
+        )
+    own = getattr(invariant_set, "state_names", None)
+    if own is not None and tuple(own) != names:
+        raise ConfigError(
+            f"the invariant set reads the state columns {list(own)}, the corrector's state is "
+            f"{list(names)}: build R over the same layout (state_names=) or pass "
+            "state_names= to the corrector"
+        )
+    if isinstance(invariant_set, BoxInvariantSet) and invariant_set.dim != s:
+        raise ConfigError(
+            f"the box R has {invariant_set.dim} columns, the state has {s} ({', '.join(names)}): "
+            "give BoxInvariantSet one bound per state column (-inf/inf for the free ones)"
+        )
+    try:
+        out = np.asarray(invariant_set.contains(np.zeros((2, s))))  # type: ignore[attr-defined]
+    except ConfigError as exc:
+        raise ConfigError(
+            f"the invariant set does not take states ({', '.join(names)}): {exc}"
+        ) from None
+    except (ValueError, IndexError, TypeError) as exc:
+        raise ConfigError(
+            f"the invariant set fails on (N, {s}) states of the columns ({', '.join(names)}): "
+            f"{type(exc).__name__}: {exc}. R must be built over the full state the corrector "
+            "uses (pass state_names= to the corrector if your state has other columns)"
+        ) from None
+    if out.shape != (2,) or out.dtype != np.bool_:
+        raise ConfigError(
+            f"the invariant set's contains() must return (N,) bool, got {out.dtype} of shape "
+            f"{out.shape} for N = 2"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -173,9 +251,16 @@ class GridInvariantSet:
         ``W`` [m]: bumper gap = ``d_F - W``.
     metadata:
         JSON-serialisable description (configuration, computation statistics, checks).
+    state_names:
+        the layout of the states ``contains`` takes (default: percorr's ACC state); it must
+        hold the columns ``v_E, v_F, theta, d_L, d_F``.
+    lane_width:
+        ``L`` [m] of the system (default: the ACC's 3.5 m); ``lateral_level`` must lie below
+        ``L / 2``.
     """
 
-    columns: Final = (V_E, V_F, THETA, D_L, D_F)
+    READS: Final = ("v_E", "v_F", "theta", "d_L", "d_F")
+    columns: Final = (V_E, V_F, THETA, D_L, D_F)  # positions of READS in the ACC layout
 
     def __init__(
         self,
@@ -189,7 +274,23 @@ class GridInvariantSet:
         gap_margin: float,
         vehicle_length: float,
         metadata: dict[str, Any] | None = None,
+        *,
+        state_names: Sequence[str] = STATE_NAMES,
+        lane_width: float = LANE_WIDTH,
     ) -> None:
+        names = tuple(str(c) for c in state_names)
+        missing = [c for c in self.READS if c not in names]
+        if missing:
+            raise ConfigError(
+                f"GridInvariantSet reads the columns {list(self.READS)}; the layout {list(names)} "
+                f"lacks {missing}"
+            )
+        if not (math.isfinite(lane_width) and lane_width > 0.0):
+            raise ConfigError(f"lane_width must be a positive number [m], got {lane_width!r}")
+        self.state_names = names
+        self.lane_width = float(lane_width)
+        self.read_columns = tuple(names.index(c) for c in self.READS)  # positions of READS
+        self._v_e, self._v_f, self._theta, self._d_l, self._d_f = self.read_columns
         self.d_axis = _uniform_axis(d_axis, "d")
         self.theta_axis = _uniform_axis(theta_axis, "theta")
         self.v_e_axis = _uniform_axis(v_e_axis, "v_e")
@@ -217,8 +318,11 @@ class GridInvariantSet:
         ):
             if not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"{name} must be a finite non-negative number, got {value!r}")
-        if lateral_level >= 0.5 * LANE_WIDTH:
-            raise ConfigError(f"lateral_level {lateral_level} m would allow lane departure")
+        if lateral_level >= 0.5 * self.lane_width:
+            raise ConfigError(
+                f"lateral_level {lateral_level} m would allow lane departure on a "
+                f"{self.lane_width} m lane"
+            )
         if np.any(gap < 0.0):
             raise ConfigError("required gaps must be >= 0 m (R must exclude collisions)")
         self.lateral_value = lat
@@ -242,21 +346,32 @@ class GridInvariantSet:
         return np.where(inside, val + self.gap_margin, np.inf)
 
     def margins(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``(lateral, gap)`` margins ``(N,)`` [m] of states ``(N, 7)``: ``>= 0`` inside ``R``.
+        """``(lateral, gap)`` margins ``(N,)`` [m] of states ``(N, S)``: ``>= 0`` inside ``R``.
 
         ``lateral = d_lim - V_lat(d_L, theta)``, ``gap = d_F - W - g(v_E, v_F)``; ``-inf`` off
         the grids (and for NaN).
         """
-        x = np.asarray(x, dtype=np.float64).reshape(-1, STATE_DIM)
-        lat = self.lateral_level - self.lateral(x[:, D_L], x[:, THETA])
+        x = np.asarray(x, dtype=np.float64)
+        s = len(self.state_names)
+        if x.shape[-1] != s:
+            raise ConfigError(
+                f"this R reads states of {s} columns ({', '.join(self.state_names)}), got shape "
+                f"{x.shape}"
+            )
+        x = x.reshape(-1, s)
+        lat = self.lateral_level - self.lateral(x[:, self._d_l], x[:, self._theta])
         with np.errstate(invalid="ignore"):  # inf - inf gives NaN, read as -inf below
-            gap = x[:, D_F] - self.vehicle_length - self.required_gap(x[:, V_E], x[:, V_F])
+            gap = (
+                x[:, self._d_f]
+                - self.vehicle_length
+                - self.required_gap(x[:, self._v_e], x[:, self._v_f])
+            )
         lat = np.where(np.isnan(lat), -np.inf, lat)
         gap = np.where(np.isnan(gap), -np.inf, gap)
         return np.asarray(lat), np.asarray(gap)
 
     def contains(self, x: FloatArray, slack: float = 0.0) -> BoolArray:
-        """``(N, 7) -> (N,) bool`` (any leading shape): whether each state lies in ``R``.
+        """``(N, S) -> (N,) bool`` (any leading shape): whether each state lies in ``R``.
 
         ``slack`` [m] grows ``R`` by that much lateral value and gap (used by the checks'
         tolerance); 0 is ``R`` itself.
@@ -268,21 +383,22 @@ class GridInvariantSet:
 
     # -------------------------------------------------------------- geometry
     def bounding_box(self) -> tuple[FloatArray, FloatArray]:
-        """``(lower, upper)`` ``(7,)`` box containing ``R`` (``+-inf`` for free columns)."""
-        lo = np.full(STATE_DIM, -np.inf)
-        hi = np.full(STATE_DIM, np.inf)
+        """``(lower, upper)`` ``(S,)`` box containing ``R`` (``+-inf`` for free columns)."""
+        s = len(self.state_names)
+        lo = np.full(s, -np.inf)
+        hi = np.full(s, np.inf)
         inside = self.lateral_value <= self.lateral_level
         if inside.any():
             di, ti = np.nonzero(inside)
             step_d = self.d_axis[1] - self.d_axis[0]
             step_t = self.theta_axis[1] - self.theta_axis[0]
-            lo[D_L] = max(self.d_axis[0], self.d_axis[di.min()] - step_d)
-            hi[D_L] = min(self.d_axis[-1], self.d_axis[di.max()] + step_d)
-            lo[THETA] = max(self.theta_axis[0], self.theta_axis[ti.min()] - step_t)
-            hi[THETA] = min(self.theta_axis[-1], self.theta_axis[ti.max()] + step_t)
-        lo[V_E], hi[V_E] = 0.0, self.v_e_axis[-1]
-        lo[V_F], hi[V_F] = 0.0, self.v_f_axis[-1]
-        lo[D_F] = self.vehicle_length + float(self.required_gap_table.min()) + self.gap_margin
+            lo[self._d_l] = max(self.d_axis[0], self.d_axis[di.min()] - step_d)
+            hi[self._d_l] = min(self.d_axis[-1], self.d_axis[di.max()] + step_d)
+            lo[self._theta] = max(self.theta_axis[0], self.theta_axis[ti.min()] - step_t)
+            hi[self._theta] = min(self.theta_axis[-1], self.theta_axis[ti.max()] + step_t)
+        lo[self._v_e], hi[self._v_e] = 0.0, self.v_e_axis[-1]
+        lo[self._v_f], hi[self._v_f] = 0.0, self.v_f_axis[-1]
+        lo[self._d_f] = self.vehicle_length + float(self.required_gap_table.min()) + self.gap_margin
         return lo, hi
 
     def __repr__(self) -> str:
@@ -294,8 +410,15 @@ class GridInvariantSet:
 
     # -------------------------------------------------------------- files
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """Plain arrays (what :func:`save_invariant_set` writes)."""
+        """Plain arrays (what :func:`save_invariant_set` writes; the layout and the lane width
+        only when they are not the ACC's, so an ACC set's file is what it always was)."""
+        extra: dict[str, np.ndarray] = {}
+        if self.state_names != STATE_NAMES:
+            extra["state_names"] = np.array(json.dumps(list(self.state_names)))
+        if self.lane_width != LANE_WIDTH:
+            extra["lane_width"] = np.array(self.lane_width)
         return {
+            **extra,
             "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
             "d_axis": self.d_axis,
             "theta_axis": self.theta_axis,
@@ -323,6 +446,7 @@ _KEYS: Final = (
     "vehicle_length",
     "metadata",
 )
+_OPTIONAL_KEYS: Final = ("state_names", "lane_width")
 
 
 def save_invariant_set(invariant_set: GridInvariantSet, path: str | Path) -> Path:
@@ -355,7 +479,7 @@ def _load(p: Path) -> GridInvariantSet:
             missing = [k for k in _KEYS if k not in data.files]
             if missing:
                 raise ConfigError(f"{p}: not an invariant set file (missing {', '.join(missing)})")
-            arrays = {k: np.asarray(data[k]) for k in _KEYS}
+            arrays = {k: np.asarray(data[k]) for k in _KEYS + _OPTIONAL_KEYS if k in data.files}
     except ConfigError:
         raise
     except Exception as exc:  # zipfile/pickle/format errors of a corrupt file
@@ -373,6 +497,15 @@ def _load(p: Path) -> GridInvariantSet:
     if not isinstance(metadata, dict):
         raise ConfigError(f"{p}: invariant set metadata must be a JSON object")
     try:
+        names = (
+            tuple(json.loads(str(arrays["state_names"])))
+            if "state_names" in arrays
+            else STATE_NAMES
+        )
+        lane = float(arrays["lane_width"]) if "lane_width" in arrays else LANE_WIDTH
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{p}: malformed invariant set layout ({exc})") from None
+    try:
         return GridInvariantSet(
             arrays["d_axis"],
             arrays["theta_axis"],
@@ -384,6 +517,8 @@ def _load(p: Path) -> GridInvariantSet:
             scalars["gap_margin"],
             scalars["vehicle_length"],
             metadata,
+            state_names=names,
+            lane_width=lane,
         )
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from None

@@ -15,7 +15,8 @@ use; the corrector (:class:`~percorr.runtime.corrector.RuntimeCorrector` for the
 
 :class:`AccContext` is what percorr's own car knows for the 7-column ACC state of
 :mod:`percorr.types`: odometry for ``p_E`` and ``v_E``, the controller's lead-speed estimate for
-``v_F``, h's gap for ``d_F``. Another system passes its own ``(B, S)`` context.
+``v_F``, h's gap for ``d_F``. Another system passes its own ``(B, S)`` context, finite in every
+column the contract does not predict (NaN there is a :class:`~percorr.errors.ConfigError`).
 
 Example (any contract over ``theta, d_L, d_F``, an invariant set, a car)::
 
@@ -54,6 +55,8 @@ from percorr.types import (
 )
 
 __all__ = ["AccContext", "CorrectionPipeline", "PipelineStep", "SetCorrector"]
+
+_MONITOR_COLUMNS = ("theta", "d_L", "d_F")  # what ConsistencyMonitor.filter reads
 
 
 class SetCorrector(Protocol):
@@ -101,6 +104,20 @@ class CorrectionPipeline:
     """
 
     def __init__(self, corrector: SetCorrector, *, monitor: ConsistencyMonitor | None = None):
+        for attr in ("contract", "calibrated", "correct_set"):
+            if not hasattr(corrector, attr):
+                raise ConfigError(
+                    f"the pipeline's corrector needs .{attr} (a RuntimeCorrector or "
+                    f"ValueCorrector), {type(corrector).__name__} has none"
+                )
+        if monitor is not None:
+            names = tuple(corrector.contract.x_names)
+            if names != _MONITOR_COLUMNS:
+                raise ConfigError(
+                    f"the consistency monitor moves sets over {list(_MONITOR_COLUMNS)} through "
+                    f"the car's motion; this contract covers {list(names)}: fit it over those "
+                    "columns, or run the pipeline without monitor="
+                )
         self.corrector = corrector
         self.monitor = monitor
 

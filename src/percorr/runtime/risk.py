@@ -9,7 +9,18 @@ its boundary with ``w_i > 0`` gives ``J = +inf``.
 The paper's choice (``RiskFunction.paper()``), over ``(p_E, p_F, v_E, v_F, theta, d_L, d_F)``:
 ``w = (0, 0, 0, 0, 0.2, 0.4, 0.4)`` and boundary ``x^u = (0, 0, 0, 0, pi/2, L/2, W)``, with
 ``theta`` and ``d_L`` unsafe on both sides (``|theta| >= pi/2``, ``|d_L| >= L/2``) and ``d_F``
-unsafe below ``W`` (collision).
+unsafe below ``W`` (collision). ``L`` and ``W`` and the layout come from a
+:class:`~percorr.runtime.system.SystemSpec` (``system=``, default the ``"acc"`` preset: 3.5 m,
+4.79 m, percorr's 7 columns).
+
+What it does where Definition 2 fails: ``J`` is the largest weighted inverse distance, so inside
+the set it is decided by one column alone, the one nearest its own boundary in weighted terms.
+On lane keeping that is the lateral offset nearly everywhere, so the corrector hands the
+controller the set's edge offset (the side nearer the lane edge) whatever the heading, and the
+gap only when the lateral terms are small; with wide lateral sets the offset it reports flips
+from one edge to the other between steps and the car swings. A risk read off the invariant set
+(:class:`~percorr.runtime.value.ValueRisk`, or ``J(x) = x' P x`` for an ellipsoidal ``R``)
+orders states by how hard they are to keep in ``R`` instead.
 """
 
 from __future__ import annotations
@@ -21,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from percorr.errors import ConfigError
-from percorr.types import LANE_WIDTH, STATE_DIM, VEHICLE_LENGTH, FloatArray
+from percorr.runtime.system import SystemSpec, resolve_system
+from percorr.types import FloatArray
 
 __all__ = ["PAPER_RISK_WEIGHTS", "RiskFunction"]
 
@@ -91,15 +103,44 @@ class RiskFunction:
     @classmethod
     def paper(
         cls,
-        weights: Sequence[float] = PAPER_RISK_WEIGHTS,
-        lane_width: float = LANE_WIDTH,
-        vehicle_length: float = VEHICLE_LENGTH,
+        weights: Sequence[float] | None = None,
+        lane_width: float | None = None,
+        vehicle_length: float | None = None,
+        *,
+        system: SystemSpec | str = "acc",
     ) -> RiskFunction:
-        """The paper's J over the 7-column state (defaults: its weights, L = 3.5 m, W = 4.79 m)."""
-        if len(weights) != STATE_DIM:
-            raise ConfigError(f"the paper's J needs {STATE_DIM} weights, got {len(weights)}")
-        boundary = (0.0, 0.0, 0.0, 0.0, math.pi / 2, lane_width / 2, vehicle_length)
-        two_sided = (False, False, False, False, True, True, False)
+        """The paper's J over a system's state (module docstring).
+
+        Args:
+            weights: one weight per state column (default: 0.2 on the heading, 0.4 on the
+                lateral offset and 0.4 on the gap, 0 elsewhere: for ``"acc"`` that is
+                :data:`PAPER_RISK_WEIGHTS`).
+            lane_width: ``L`` [m] (default: the system's).
+            vehicle_length: ``W`` [m] (default: the system's).
+            system: the layout and constants, a :class:`~percorr.runtime.system.SystemSpec` or
+                a preset name; ``"acc"`` (default) is percorr's own 7-column state with a 3.5 m
+                lane and a 4.79 m car.
+
+        Warning:
+            This is the risk the paper specifies, not one shown to satisfy its Definition 2
+            on your system; on lane keeping it does not (module docstring): check it, or use a
+            risk read off your invariant set.
+        """
+        spec = resolve_system(system)
+        cols = {spec.heading: 0.2, spec.lateral: 0.4, spec.gap: 0.4}
+        if weights is None:
+            weights = tuple(float(cols.get(c, 0.0)) for c in spec.state_names)
+        if len(weights) != spec.dim:
+            raise ConfigError(
+                f"the paper's J over the {spec.name} state {list(spec.state_names)} needs "
+                f"{spec.dim} weights, got {len(weights)}"
+            )
+        lane = spec.lane_width if lane_width is None else float(lane_width)
+        length = spec.vehicle_length if vehicle_length is None else float(vehicle_length)
+        # the paper's x^u: 0 (one-sided) for the columns it gives no boundary
+        bound = {spec.heading: math.pi / 2, spec.lateral: lane / 2, spec.gap: length}
+        boundary = tuple(float(bound.get(c, 0.0)) for c in spec.state_names)
+        two_sided = tuple(c in (spec.heading, spec.lateral) for c in spec.state_names)
         return cls.from_unsafe_boundary(weights, boundary, two_sided)
 
     @property

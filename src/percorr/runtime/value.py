@@ -49,7 +49,7 @@ import numpy as np
 
 from percorr.contracts.sets import SampleSet
 from percorr.errors import ConfigError
-from percorr.runtime.corrector import Contract, Correction
+from percorr.runtime.corrector import Contract, Correction, check_context, check_observe
 from percorr.runtime.invariant import GridInvariantSet
 from percorr.types import (
     D_F,
@@ -152,6 +152,12 @@ class ValueCorrector:
             raise ConfigError("ValueCorrector works on the full 7-column state")
         if not isinstance(invariant_set, GridInvariantSet):
             raise ConfigError("ValueCorrector needs a GridInvariantSet (a product R)")
+        if invariant_set.state_names != STATE_NAMES:
+            raise ConfigError(
+                f"ValueCorrector reads the ACC layout {list(STATE_NAMES)}; this R reads "
+                f"{list(invariant_set.state_names)}: build the GridInvariantSet over that layout "
+                "(its lane width and vehicle length are its own arguments)"
+            )
         if grid < 2:
             raise ConfigError(f"grid must be >= 2, got {grid}")
         missing = [c for c in contract.x_names if c not in STATE_NAMES]
@@ -166,6 +172,9 @@ class ValueCorrector:
         self.cols = np.asarray([STATE_NAMES.index(c) for c in contract.x_names], dtype=np.int64)
         self.observe = observe
         self.calibrated = calibrated
+        check_observe(observe, STATE_NAMES)
+        covered = set(self.cols.tolist())
+        self._needed = [i for i in range(STATE_DIM) if i not in covered]
 
     # ------------------------------------------------------------------ candidates
     def _box(self, pset: SampleSet, base: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -185,14 +194,10 @@ class ValueCorrector:
         smallest ``d_F`` of the box inside ``R_long``, lateral columns at the box centre).
         """
         b, n, _ = pset.samples.shape
-        if context is None:
-            if len(self.cols) != STATE_DIM:
-                raise ConfigError("pass context= states for the columns the contract lacks")
+        if context is None and not self._needed:
             base = np.zeros((b, STATE_DIM))
         else:
-            base = np.asarray(context, dtype=np.float64)
-            if base.shape != (b, STATE_DIM):
-                raise ConfigError(f"context must have shape {(b, STATE_DIM)}, got {base.shape}")
+            base = check_context(context, b, STATE_NAMES, self._needed, pset.names)
         lo, hi = self._box(pset, base)
         nonempty = np.all(lo <= hi, axis=1)
         g = self.grid
