@@ -95,7 +95,8 @@ def test_user_errors_are_one_line_and_exit_2(
     code = run_app([*argv, "--out", str(tmp_path / "o")] if argv[0] != "fit-env" else argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert err and err[-1].startswith("error: ") and needle in err[-1]
+    assert len(err) == 1, err
+    assert err[0].startswith("error: ") and needle in err[0]
 
 
 def test_fit_env_refuses_pairs_at_another_spacing(
@@ -103,4 +104,5 @@ def test_fit_env_refuses_pairs_at_another_spacing(
 ) -> None:
     data = _collect_like(tmp_path / "D.parquet", spacing=0.2)
     assert run_app(["fit-env", str(data), "--out", str(tmp_path / "e.json")]) == 2
-    assert "0.2 s apart" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "0.2 s apart" in err[0]

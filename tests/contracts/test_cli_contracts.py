@@ -48,15 +48,25 @@ def test_fit_then_conformance(files, capsys):
     assert "coverage" in text and "mean size" in text and "d_F" in text
 
 
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("error: ")
+    return err[0]
+
+
 def test_errors_are_one_line_with_exit_code_2(files, capsys):
     args = ["fit-ppc", str(files / "train.parquet"), "--out", str(files / "x.pt")]
     assert run_app([*args, "--method", "gp"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("error: unknown method 'gp'") and "\n" not in err
+    assert _one_line_error(capsys).startswith("error: unknown method 'gp'")
     assert run_app([*args, "--state", "speed"]) == 2
-    assert "unknown state column" in capsys.readouterr().err
+    assert "unknown state column" in _one_line_error(capsys)
     assert run_app(["conformance", str(files / "nope.pt"), str(files / "test.parquet")]) == 2
-    assert "contract file not found" in capsys.readouterr().err
+    assert "contract file not found" in _one_line_error(capsys)
+    garbage = files / "garbage.pt"
+    garbage.write_bytes(b"\x00" * 64)
+    assert run_app(["conformance", str(garbage), str(files / "test.parquet")]) == 2
+    assert "not a readable contract file" in _one_line_error(capsys)
     raw = files / "raw.pt"
     assert (
         run_app(
@@ -78,7 +88,7 @@ def test_errors_are_one_line_with_exit_code_2(files, capsys):
     )
     capsys.readouterr()
     assert run_app(["conformance", str(raw), str(files / "test.parquet")]) == 2
-    assert "not calibrated" in capsys.readouterr().err
+    assert "not calibrated" in _one_line_error(capsys)
     assert run_app(["conformance", str(raw), str(files / "test.parquet"), "--raw"]) == 0
 
 

@@ -74,9 +74,12 @@ def test_report_over_several_sets_and_its_files(tmp_path):
     rows = conformance_report(BoxStub([0.1, 0.5, 2.0]), sets, tmp_path / "rep", title="T")
     assert len(rows) == 2 * 4
     assert [r.coverage for r in rows if r.dimension == "all"] == [1.0, 0.0]
-    lines = list(csv.DictReader((tmp_path / "rep.csv").open()))
+    with (tmp_path / "rep.csv").open(encoding="utf-8") as fh:
+        lines = list(csv.DictReader(fh))
     assert len(lines) == 8 and lines[0]["dataset"] == "D (held-out test)"
-    assert set(lines[0]) == set(ConformanceRow.__dataclass_fields__)
+    # the cluster-bootstrap fields only when asked for (a report without them reads as before)
+    cluster = {"groups", "cluster_low", "cluster_high"}
+    assert set(lines[0]) == set(ConformanceRow.__dataclass_fields__) - cluster
     md = (tmp_path / "rep.md").read_text()
     assert md.startswith("## T") and md.count("\n| W1 | 50 | 0.000 [0.000, 0.071] |") == 1
     assert "theta coverage" in markdown_table(rows)

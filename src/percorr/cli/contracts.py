@@ -4,12 +4,18 @@
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from percorr.cli._app import DATA, command, fail, parse_names
 from percorr.util.files import write_json
+
+if TYPE_CHECKING:
+    from percorr.contracts import ContractTransform
 
 
 def _sha256(path: Path) -> str:
@@ -48,57 +54,267 @@ def fit_ppc(
     confidence_level: float = typer.Option(0.9, help="Target coverage of the calibrated set."),
     epochs: int = typer.Option(0, help="Override the preset's number of epochs (0 = keep)."),
     seed: int = typer.Option(0, help="Seed for the split, the weights and the sample banks."),
+    split_by: str = typer.Option(
+        "auto",
+        help="rows, episode or auto: auto cuts whole episodes when D has an episode column "
+        "(pairs of one episode are correlated; a row-wise split puts them in train and test "
+        "alike), rows otherwise. The shipped contracts were fitted with rows.",
+    ),
+    column_scale: str = typer.Option(
+        "shared",
+        help="shared (one conformal inflation for every state column, as the shipped "
+        "contracts) or per-column (each column's score normalised first, so no column is "
+        "over-covered to pay for another).",
+    ),
+    no_lead: str = typer.Option(
+        "",
+        help="The 'no lead' handling for gap columns of any name: Y:X[:CAP[:SENTINEL]], e.g. "
+        "gap_obs:gap:80:500 (the observation column Y reports SENTINEL when nothing is seen; "
+        "Y and the state column X are capped at CAP). Default: auto, which knows only the "
+        "names y_d_F / d_F (cap 100 m, sentinel 1000 m); 'none' turns it off.",
+    ),
+    system: str = typer.Option(
+        "",
+        help="The system the contract is for, recorded in the card: 'acc' (percorr's: 3.5 m "
+        "lane, 4.79 m car, 100 m sensor, no lead = 1000 m) or a JSON file of a SystemSpec.",
+    ),
+    inputs: str = typer.Option(
+        "",
+        help="Comma-separated y columns the contract reads (default: all of D's), e.g. "
+        "y_theta,y_d_L,y_d_F to leave out the confidence columns of collect --confidence.",
+    ),
+    score: str = typer.Option(
+        "additive",
+        help="additive or normalized (the miss divided by the raw set's half-width, so sets "
+        "grow with the estimator's own uncertainty); normalized needs --column-scale per-column.",
+    ),
+    groups: int = typer.Option(
+        1, help="Calibrate this many groups (cut by the raw set's size) each on its own."
+    ),
+    cluster_level: float = typer.Option(
+        0.0,
+        help="Calibrate over episodes: with probability this level, a new episode has at "
+        "least --confidence-level of its pairs covered (0 = over pairs; needs --column-scale "
+        "per-column and D's episodes).",
+    ),
 ) -> None:
     """Fit and calibrate a preimage perception contract on D.
 
     Saves the contract (.pt) and, with --card, its JSON card. The shipped default contract is
     rebuilt from the output of percorr collect (in the repository root) with: percorr fit-ppc
-    D.parquet --method bnn --preset default --state theta,d_L,d_F --split default --seed 0
-    --confidence-level 0.9 --out src/percorr/data/contracts/default.pt --card
-    src/percorr/data/contracts/default.json (the command is also in the card).
+    D.parquet --method bnn --preset default --state theta,d_L,d_F --split default --split-by
+    rows --seed 0 --confidence-level 0.9 --out src/percorr/data/contracts/default.pt --card
+    src/percorr/data/contracts/default.json (its card records the command without --split-by,
+    which was then the only way).
     """
     from percorr.contracts import load_dataset, make_estimator, save_contract
+    from percorr.contracts.fitting import environment_recorded
     from percorr.rng import make_rng
 
     if not 0.0 <= cal_fraction < 1.0:
         fail(f"--cal-fraction must be in [0, 1), got {cal_fraction}")
     if card is not None and not split:
         fail("--card needs --split (the card reports the held-out conformance of the split)")
+    scale = _column_scale(column_scale)
+    calibration = _calibration(score, groups, cluster_level, scale)
     ds = load_dataset(data)
     cols = parse_names(state)
     if cols:
         ds = ds.select_state(cols)
+    chosen_y = parse_names(inputs)
+    if chosen_y:
+        missing = [n for n in chosen_y if n not in ds.y_names]
+        if missing:
+            fail(f"--inputs: D has no y columns {missing} (it has {list(ds.y_names)})")
+        ds = ds.select_y(chosen_y)
+    if calibration.get("cluster_level") is not None and ds.groups is None:
+        fail("--cluster-level needs D's episodes (an episode column)")
+    by = _split_by(split_by, ds)
+    transform = _no_lead(no_lead, ds)
+    spec = _system(system)
     overrides = {"epochs": epochs} if epochs > 0 else {}
+    if by == "groups":
+        typer.echo(f"splitting D by episode ({ds.n_groups} episodes)", err=True)
     if split:
-        _fit_split(ds, data, out, card, method, preset, split, confidence_level, overrides, seed)
+        _fit_split(
+            ds,
+            data,
+            out,
+            card,
+            method,
+            preset,
+            split,
+            confidence_level,
+            overrides,
+            seed,
+            by=by,
+            transform=transform,
+            column_scale=scale,
+            system=spec,
+            options=_options_text(split_by, column_scale, no_lead, system)
+            + _calibration_text(inputs, score, groups, cluster_level),
+            calibration=calibration,
+        )
         return
     est = make_estimator(method, preset, **overrides)
     rng = make_rng(seed)
     if cal_fraction > 0:
-        train, cal = ds.split((1.0 - cal_fraction, cal_fraction), rng)
+        train, cal = ds.split(
+            (1.0 - cal_fraction, cal_fraction), rng, by="groups" if by == "groups" else "rows"
+        )
     else:
         train, cal = ds, None
     typer.echo(
         f"fitting {method} ({preset}) on {len(train)} pairs: y={list(ds.y_names)} -> "
-        f"x={list(ds.x_names)}" + (f" (+ e={list(ds.e_names)})" if ds.e_names else ""),
+        f"x={list(ds.x_names)}" + _environment_note(est, ds.e_names),
         err=True,
     )
+    if getattr(est.config, "keep_best", False):
+        typer.echo(
+            "no --split, so no validation pairs: the preset's keep_best keeps the last epoch",
+            err=True,
+        )
     _with_progress(est, f"fit {method}")
-    est.fit(
-        train.Y,
-        train.X,
-        train.E,
-        rng=rng,
-        y_names=ds.y_names,
-        x_names=ds.x_names,
-        e_names=ds.e_names,
-    )
+    with environment_recorded(), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="keep_best=True", category=UserWarning)
+        est.fit(
+            train.Y,
+            train.X,
+            train.E,
+            rng=rng,
+            y_names=ds.y_names,
+            x_names=ds.x_names,
+            e_names=ds.e_names,
+            transform=transform,
+        )
     msg = f"trained in {est.fit_seconds:.1f} s"
     if cal is not None:
-        est.conformalize(cal.Y, cal.X, confidence_level=confidence_level)
+        extra = dict(calibration)
+        if extra.get("cluster_level") is not None:
+            extra["clusters"] = cal.groups
+        est.conformalize(
+            cal.Y,
+            cal.X,
+            confidence_level=confidence_level,
+            column_scale=scale,
+            rng=make_rng(seed + 1),
+            **extra,
+        )
         msg += f"; calibrated on {len(cal)} pairs, q = {est.quantile:.4g} std"
     save_contract(est, out)
     typer.echo(f"{msg}; wrote {out}")
+
+
+def _environment_note(est: object, e_names: Sequence[str]) -> str:
+    """What the fit does with D's environment columns, for the progress line."""
+    if not e_names:
+        return ""
+    if getattr(getattr(est, "config", None), "predict_env", False):
+        return f" (+ e={list(e_names)} as an extra output)"
+    return f" (e={list(e_names)} not used: the set depends on y alone)"
+
+
+def _split_by(value: str, ds: object) -> str:
+    """``rows`` or ``groups`` from --split-by and whether D has episodes."""
+    from percorr.contracts import PairDataset
+
+    assert isinstance(ds, PairDataset)
+    if value not in ("auto", "rows", "episode"):
+        fail(f"--split-by must be auto, rows or episode, got {value!r}")
+    if value == "episode" and ds.groups is None:
+        fail("--split-by episode needs an episode column in D (or the metadata's groups)")
+    if value == "rows" or ds.groups is None:
+        return "rows"
+    return "groups"
+
+
+def _column_scale(value: str) -> str:
+    if value not in ("shared", "per-column"):
+        fail(f"--column-scale must be shared or per-column, got {value!r}")
+    return value.replace("-", "_")
+
+
+def _no_lead(value: str, ds: object) -> ContractTransform | None:
+    """The transform from --no-lead (``None``: the estimators' auto)."""
+    from percorr.contracts import ContractTransform, PairDataset
+    from percorr.types import NO_LEAD_DISTANCE, SENSOR_RANGE
+
+    assert isinstance(ds, PairDataset)
+    if not value:
+        return None
+    if value == "none":
+        return ContractTransform.identity()
+    parts = value.split(":")
+    if len(parts) not in (2, 3, 4):
+        fail(f"--no-lead must be Y:X[:CAP[:SENTINEL]], got {value!r}")
+    try:
+        cap = float(parts[2]) if len(parts) > 2 else SENSOR_RANGE
+        sentinel = float(parts[3]) if len(parts) > 3 else NO_LEAD_DISTANCE
+    except ValueError:
+        fail(f"--no-lead: CAP and SENTINEL must be numbers, got {value!r}")
+    tf = ContractTransform.no_lead(parts[0] or None, parts[1] or None, cap, sentinel)
+    tf.check(ds.y_names, ds.x_names)
+    return tf
+
+
+def _system(value: str) -> dict[str, object] | None:
+    """The card's system record from --system."""
+    from percorr.runtime.system import SystemSpec, resolve_system
+
+    if not value:
+        return None
+    p = Path(value)
+    if p.suffix == ".json":
+        if not p.is_file():
+            fail(f"--system file not found: {p}")
+        return SystemSpec.from_dict(json.loads(p.read_text(encoding="utf-8"))).to_dict()
+    return resolve_system(value).to_dict()
+
+
+def _calibration(score: str, groups: int, cluster_level: float, scale: str) -> dict[str, Any]:
+    """conformalize's keywords from --score, --groups and --cluster-level (checked)."""
+    if score not in ("additive", "normalized"):
+        fail(f"--score must be additive or normalized, got {score!r}")
+    if groups < 1:
+        fail(f"--groups must be >= 1, got {groups}")
+    if not 0.0 <= cluster_level < 1.0:
+        fail(f"--cluster-level must be in [0, 1), got {cluster_level}")
+    out: dict[str, Any] = {}
+    if score != "additive":
+        out["score"] = score
+    if groups != 1:
+        out["groups"] = groups
+    if cluster_level > 0.0:
+        out["cluster_level"] = cluster_level
+    if out and scale != "per_column":
+        fail("--score normalized, --groups and --cluster-level need --column-scale per-column")
+    return out
+
+
+def _calibration_text(inputs: str, score: str, groups: int, cluster_level: float) -> str:
+    """The calibration options that are not the defaults, for the card's command."""
+    out = f" --inputs {inputs}" if inputs else ""
+    if score != "additive":
+        out += f" --score {score}"
+    if groups != 1:
+        out += f" --groups {groups}"
+    if cluster_level > 0.0:
+        out += f" --cluster-level {cluster_level:g}"
+    return out
+
+
+def _options_text(split_by: str, column_scale: str, no_lead: str, system: str) -> str:
+    """The non-default options, as they go into the card's command."""
+    out = ""
+    if split_by != "auto":
+        out += f" --split-by {split_by}"
+    if column_scale != "shared":
+        out += f" --column-scale {column_scale}"
+    if no_lead:
+        out += f" --no-lead {no_lead}"
+    if system:
+        out += f" --system {system}"
+    return out
 
 
 def _with_progress(est: object, label: str) -> None:
@@ -130,6 +346,13 @@ def _fit_split(
     confidence_level: float,
     overrides: dict[str, int],
     seed: int,
+    *,
+    by: str = "rows",
+    transform: ContractTransform | None = None,
+    column_scale: str = "shared",
+    system: dict[str, object] | None = None,
+    options: str = "",
+    calibration: dict[str, Any] | None = None,
 ) -> None:
     from percorr.contracts import (
         D_SPLIT,
@@ -144,7 +367,7 @@ def _fit_split(
 
     assert isinstance(ds, PairDataset)
     spec = D_SPLIT if split == "default" else ContractSplit.parse(split)
-    parts = split_dataset(ds, spec, seed)
+    parts = split_dataset(ds, spec, seed, by="groups" if by == "groups" else "rows")
     make_estimator(method, preset, **overrides)  # fail early on a bad method or preset
     typer.echo(
         f"fitting {method} ({preset}) on {len(parts.train)} pairs (val {len(parts.val)}, "
@@ -159,14 +382,22 @@ def _fit_split(
         confidence_level=confidence_level,
         overrides=overrides,
         on_estimator=lambda est: _with_progress(est, f"fit {method}"),
+        transform=transform,
+        column_scale="per_column" if column_scale == "per_column" else "shared",
+        calibration=calibration,
     )
     est = fitted.estimator
     save_contract(est, out)
     rep = fitted.heldout
+    cluster = ""
+    if fitted.heldout_cluster_ci is not None:
+        lo, hi = fitted.heldout_cluster_ci
+        cluster = f", over {parts.test.n_groups} test episodes [{lo:.3f}, {hi:.3f}]"
+    per = ", ".join(f"{n} {v:.3f}" for n, v in zip(rep.names, rep.per_dim, strict=True))
     typer.echo(
         f"trained in {est.fit_seconds:.1f} s (best validation epoch {est.best_epoch}); "
         f"calibrated on {len(parts.cal)} pairs, q = {est.quantile:.4g} std; held-out test: "
-        f"{rep.summary()}; wrote {out}"
+        f"{rep.summary()}{cluster}; per column {per}; wrote {out}"
     )
     if card is not None:
         split_arg = "default" if split == "default" else _split_text(spec)
@@ -175,6 +406,7 @@ def _fit_split(
             f"--state {','.join(ds.x_names)} --split {split_arg} --seed {seed} "
             f"--confidence-level {confidence_level:g}"
             + (f" --epochs {overrides['epochs']}" if overrides else "")
+            + options
             + f" --out {out} --card {card}"
         )
         body = contract_card(
@@ -185,6 +417,7 @@ def _fit_split(
             n_pairs=len(ds),
             command=cmd,
             file_sha256=_sha256(out),
+            system=system,
         )
         write_json(card, body, indent=2)
         typer.echo(f"wrote {card}")
@@ -204,10 +437,12 @@ def conformance_cmd(
 ) -> None:
     """Coverage and size of a contract's sets on a data set.
 
-    Coverage with its Clopper-Pearson 95% interval, overall and per state column, and the mean
-    set size and widths.
+    Coverage with its Clopper-Pearson 95% interval (and, for a data set with an episode column,
+    a cluster-bootstrap interval over its episodes), overall and per state column, and the mean
+    set widths: for a column whose sets open to the 'no lead' sentinel (the gap), over the sets
+    not opened, with the share opened.
     """
-    from percorr.contracts import conformance, load_contract, load_dataset
+    from percorr.contracts import cluster_bootstrap, conformance, load_contract, load_dataset
 
     est = load_contract(contract)
     ds = load_dataset(data)
@@ -219,7 +454,15 @@ def conformance_cmd(
     calibrated = not raw
     if calibrated and est.quantile is None:
         fail("the contract is not calibrated; pass --raw or refit with --cal-fraction > 0")
-    rep = conformance(est.predict_set(ds.Y, calibrated=calibrated), ds.X, transform=est.transform)
+    pset = est.predict_set(ds.Y, calibrated=calibrated)
+    rep = conformance(pset, ds.X, transform=est.transform)
+    cluster = None
+    if ds.groups is not None and ds.n_groups >= 2:
+        cluster = cluster_bootstrap(pset.contains(ds.X), ds.groups)
+
+    def num(v: float) -> float | None:
+        return float(v) if v == v else None  # NaN (every set open) -> null
+
     if as_json:
         typer.echo(
             json.dumps(
@@ -232,7 +475,12 @@ def conformance_cmd(
                     "mean_set_size_std": rep.mean_size,
                     "per_dim_coverage": dict(zip(rep.names, rep.per_dim.tolist(), strict=True)),
                     "mean_width": dict(zip(rep.names, rep.mean_width.tolist(), strict=True)),
+                    "mean_width_bounded": {
+                        n: num(v) for n, v in zip(rep.names, rep.mean_width_bounded, strict=True)
+                    },
                     "open_share": dict(zip(rep.names, rep.open_share.tolist(), strict=True)),
+                    "episodes": None if cluster is None else ds.n_groups,
+                    "ci95_cluster_bootstrap": None if cluster is None else list(cluster),
                     "calibrated": calibrated,
                     "confidence_level": est.confidence_level,
                 },
@@ -242,8 +490,24 @@ def conformance_cmd(
         return
     kind = f"calibrated to {est.confidence_level}" if calibrated else "raw hull"
     typer.echo(f"{est.kind} contract ({kind}) on {rep.n} pairs: {rep.summary()}")
-    for name, cov, w in zip(rep.names, rep.per_dim, rep.mean_width, strict=True):
-        typer.echo(f"  {name:12s} coverage {cov:.3f}  mean width {w:.4g}")
+    if cluster is not None:
+        typer.echo(
+            f"  over its {ds.n_groups} episodes (cluster bootstrap, 95 %): "
+            f"[{cluster[0]:.3f}, {cluster[1]:.3f}]"
+        )
+    for j, name in enumerate(rep.names):
+        opened = float(rep.open_share[j])
+        if opened > 0.0:
+            wb = rep.mean_width_bounded[j]
+            width = (
+                f"mean width {wb:.4g} over the sets not opened ({100 * opened:.0f} % opened to "
+                "'possibly out of view')"
+                if wb == wb
+                else "every set opened to 'possibly out of view'"
+            )
+        else:
+            width = f"mean width {rep.mean_width[j]:.4g}"
+        typer.echo(f"  {name:12s} coverage {rep.per_dim[j]:.3f}  {width}")
 
 
 def _dataset_label(path: Path) -> str:
@@ -270,11 +534,18 @@ def conformance_report_cmd(
         Path("results/conformance/conformance"), help="Output stem: writes .csv and .md."
     ),
     raw: bool = typer.Option(False, "--raw", help="Use the uncalibrated hull."),
+    cluster: bool = typer.Option(
+        True,
+        help="Add a cluster-bootstrap interval over episodes for data sets with an episode "
+        "column (pairs of one episode are correlated; Clopper-Pearson treats them as "
+        "independent).",
+    ),
 ) -> None:
     """Coverage and set widths per data set and state column.
 
-    Coverage with its Clopper-Pearson 95% interval, overall and per state column, for each
-    data set (and the held-out part of D with --heldout); writes OUT.csv and OUT.md.
+    Coverage with its Clopper-Pearson 95% interval (and a cluster-bootstrap interval over
+    episodes where the data have them), overall and per state column, for each data set (and
+    the held-out part of D with --heldout); writes OUT.csv and OUT.md.
     """
     from percorr.contracts import (
         SHIPPED_CONTRACTS,
@@ -313,7 +584,9 @@ def conformance_report_cmd(
         assert isinstance(sp, dict)
         spec = ContractSplit(test=sp["test"], cal=sp["cal"], val=sp["val"])
         ds = load_dataset(heldout).select_state(est.x_names)
-        sets["D (held-out test)"] = split_dataset(ds, spec, int(sp["seed"])).test
+        grouped = sp.get("by") == "groups"  # cards without "by": rows
+        parts = split_dataset(ds, spec, int(sp["seed"]), by="groups" if grouped else "rows")
+        sets["D (held-out test)"] = parts.test
     for p in paths:
         label = _dataset_label(p)
         if label in sets:
@@ -332,9 +605,11 @@ def conformance_report_cmd(
         "with a Clopper-Pearson 95 % interval. Width: mean box side in state units (rad, m); "
         "d_F sides opened at the 100 m cap (the set reaches 1000 m, 'possibly out of view') "
         "are counted apart: the width shown is over the sets not opened, with the share "
-        "opened in brackets. The intervals treat pairs as independent; pairs sampled from a few "
-        "continuous episodes are not, so the true uncertainty is larger.",
+        "opened in brackets. Clopper-Pearson treats pairs as independent; pairs sampled from a "
+        "few continuous episodes are not, so the true uncertainty is larger: the cluster "
+        "bootstrap (where shown) resamples whole episodes.",
         calibrated=not raw,
+        cluster=cluster,
     )
     from percorr.experiment.conformance_report import markdown_table
 
@@ -365,18 +640,21 @@ def compare_ppc(
     On synthetic data with a Theorem 1 check (ppc_comparison, ppc_torchbnn, ppc_theorem1), or
     with --data on the held-out test part of D.
     """
+    from percorr.contracts.fitting import environment_recorded
+
     if data is not None:
         from percorr.studies.ppc_acc import run_acc_comparison
 
-        _, choice = run_acc_comparison(
-            data,
-            out_dir,
-            seed=seed,
-            confidence_level=confidence_level,
-            overrides={"epochs": 3} if quick else None,
-            contracts_dir=save_contracts,
-            log=lambda m: typer.echo(m, err=True),
-        )
+        with environment_recorded():  # percorr's D has E; the tables say which estimator uses it
+            _, choice = run_acc_comparison(
+                data,
+                out_dir,
+                seed=seed,
+                confidence_level=confidence_level,
+                overrides={"epochs": 3} if quick else None,
+                contracts_dir=save_contracts,
+                log=lambda m: typer.echo(m, err=True),
+            )
         typer.echo((out_dir / "ppc_acc_comparison.md").read_text(encoding="utf-8"))
         typer.echo(f"shipped default by the rule: {choice['method']} ({choice['preset']})")
         return
@@ -384,16 +662,17 @@ def compare_ppc(
 
     if n < 100:
         fail(f"--n must be at least 100, got {n}")
-    run_comparison(
-        out_dir,
-        n=n,
-        seed=seed,
-        confidence_level=confidence_level,
-        quick=quick,
-        torchbnn=torchbnn,
-        contracts_dir=save_contracts,
-        log=lambda m: typer.echo(m, err=True),
-    )
+    with environment_recorded():
+        run_comparison(
+            out_dir,
+            n=n,
+            seed=seed,
+            confidence_level=confidence_level,
+            quick=quick,
+            torchbnn=torchbnn,
+            contracts_dir=save_contracts,
+            log=lambda m: typer.echo(m, err=True),
+        )
     for stem in ("ppc_comparison", "ppc_torchbnn", "ppc_theorem1"):
         md = out_dir / f"{stem}.md"
         if md.exists():

@@ -13,6 +13,16 @@ The split (:class:`ContractSplit`, default :data:`D_SPLIT`): one permutation of 
 With 5,000 pairs that is 500 test, 750 calibration, 3,000 training and 750 validation pairs.
 Training draws from ``make_rng(child_seed(seed, 1))``, a stream independent of the split's.
 
+``by="groups"`` (``percorr fit-ppc`` does this when D has an ``episode`` column; ``--split-by
+rows`` restores the row-wise split the shipped contracts were fitted with) permutes whole groups
+(episodes) instead of rows, so no episode lends pairs to two parts: the held-out conformance is
+then measured on episodes the contract never saw, and the card adds a cluster-bootstrap interval
+over the test episodes beside the Clopper-Pearson one (which treats every pair as independent).
+
+``column_scale="per_column"`` calibrates a per-column inflation
+(:func:`~percorr.contracts.conformal.per_column_inflation`; a third of the calibration pairs,
+drawn from ``make_rng(child_seed(seed, 2))``, set the column scales).
+
 Nothing here reads or writes files: :func:`fit_on_split` works on a
 :class:`~percorr.contracts.PairDataset`, and :func:`contract_card` returns the JSON-ready card
 that ``percorr fit-ppc --card`` writes.
@@ -20,16 +30,19 @@ that ``percorr fit-ppc --card`` writes.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Any, Final, Literal
 
 import numpy as np
 
 from percorr import __version__
-from percorr.contracts.conformal import ConformanceReport, conformance
+from percorr.contracts.conformal import ConformanceReport, cluster_bootstrap, conformance
 from percorr.contracts.dataset import PairDataset
 from percorr.contracts.estimators import PPCEstimator, make_estimator
+from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError
 from percorr.rng import child_seed, make_rng
 from percorr.types import FloatArray
@@ -40,10 +53,36 @@ __all__ = [
     "FittedContract",
     "SplitParts",
     "contract_card",
+    "environment_recorded",
     "fit_on_split",
     "report_dict",
     "split_dataset",
+    "uses_environment",
 ]
+
+# PPCEstimator.fit's warning when E is given to an estimator that ignores it
+_E_UNUSED: Final = r"the \w+ estimator does not use the environment columns E"
+
+
+@contextmanager
+def environment_recorded() -> Iterator[None]:
+    """Fit percorr's own data without the warning that ``E`` goes unused.
+
+    ``percorr collect`` always writes the environment columns, and only the BNN with
+    ``predict_env=True`` uses them, so every other fit of percorr's own D would warn. Where D is
+    passed whole (``fit_on_split``, ``percorr fit-ppc``) the fact is recorded instead, as
+    ``"uses_environment"`` in the contract's card (:func:`uses_environment`). A user who passes
+    ``E`` to ``PPCEstimator.fit`` directly still gets the warning.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=_E_UNUSED, category=UserWarning)
+        yield
+
+
+def uses_environment(est: PPCEstimator) -> bool:
+    """Whether the contract's set depends on the environment columns ``E`` (only the BNN with
+    ``predict_env=True`` regresses them, as an extra output; every set depends on ``y`` alone)."""
+    return bool(est.e_names) and bool(getattr(est.config, "predict_env", False))
 
 
 @dataclass(frozen=True)
@@ -110,16 +149,30 @@ class SplitParts:
     test: PairDataset
     split: ContractSplit
     seed: int
+    by: str = "rows"
 
     def counts(self) -> dict[str, int]:
         return {k: len(getattr(self, k)) for k in ("train", "val", "cal", "test")}
 
+    def group_counts(self) -> dict[str, int] | None:
+        """Groups (episodes) per part, or ``None`` for a row-wise split."""
+        if self.by != "groups":
+            return None
+        return {k: getattr(self, k).n_groups for k in ("train", "val", "cal", "test")}
 
-def split_dataset(ds: PairDataset, split: ContractSplit = D_SPLIT, seed: int = 0) -> SplitParts:
-    """Cut ``ds`` into test, cal, train and val (one permutation from ``make_rng(seed)``)."""
+
+def split_dataset(
+    ds: PairDataset,
+    split: ContractSplit = D_SPLIT,
+    seed: int = 0,
+    *,
+    by: Literal["rows", "groups"] = "rows",
+) -> SplitParts:
+    """Cut ``ds`` into test, cal, train and val (one permutation from ``make_rng(seed)``, of
+    the rows or, with ``by="groups"``, of the groups: see the module docstring)."""
     fr = (split.test, split.cal, split.train, split.val)
-    test, cal, train, val = ds.split(fr, make_rng(seed))
-    return SplitParts(train, val, cal, test, split, int(seed))
+    test, cal, train, val = ds.split(fr, make_rng(seed), by=by)
+    return SplitParts(train, val, cal, test, split, int(seed), by)
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +185,7 @@ class FittedContract:
     preset: str
     heldout: ConformanceReport
     heldout_raw: ConformanceReport
+    heldout_cluster_ci: tuple[float, float] | None = None
 
 
 def fit_on_split(
@@ -142,32 +196,61 @@ def fit_on_split(
     confidence_level: float = 0.9,
     overrides: Mapping[str, Any] | None = None,
     on_estimator: Callable[[PPCEstimator], None] | None = None,
+    transform: ContractTransform | None = None,
+    column_scale: Literal["shared", "per_column"] = "shared",
+    calibration: Mapping[str, Any] | None = None,
 ) -> FittedContract:
     """Fit on ``parts.train`` (monitoring ``parts.val``), calibrate on ``parts.cal``, and
     measure the raw and calibrated conformance on ``parts.test``.
 
     ``on_estimator`` (optional) sees the estimator before training (e.g. to set a progress
-    ``epoch_hook``).
+    ``epoch_hook``). ``transform``: the contract's input/target maps (default
+    :meth:`ContractTransform.auto`, which knows only percorr's column names; a gap under another
+    name needs :meth:`ContractTransform.no_lead`). ``column_scale``: see the module docstring.
+    With a group-wise split the held-out conformance also gets a cluster-bootstrap interval.
+    ``parts`` may carry environment columns that the estimator ignores; that is recorded
+    (:func:`uses_environment`, the card's ``"uses_environment"``), not warned about.
+    ``calibration``: further keywords of :meth:`PPCEstimator.conformalize` (``groups``,
+    ``score``, ``cluster_level``; with ``cluster_level`` the calibration part's episodes are
+    its clusters, so the split must be by groups).
     """
     est = make_estimator(method, preset, **dict(overrides or {}))
     if on_estimator is not None:
         on_estimator(est)
     tr = parts.train
-    est.fit(
-        tr.Y,
-        tr.X,
-        tr.E,
-        rng=make_rng(child_seed(parts.seed, 1)),
-        y_names=tr.y_names,
-        x_names=tr.x_names,
-        e_names=tr.e_names,
-        validation=(parts.val.Y, parts.val.X, parts.val.E),
-    )
+    with environment_recorded():
+        est.fit(
+            tr.Y,
+            tr.X,
+            tr.E,
+            rng=make_rng(child_seed(parts.seed, 1)),
+            y_names=tr.y_names,
+            x_names=tr.x_names,
+            e_names=tr.e_names,
+            transform=transform,
+            validation=(parts.val.Y, parts.val.X, parts.val.E),
+        )
     test = parts.test
     raw = conformance(est.predict_set(test.Y, calibrated=False), test.X, transform=est.transform)
-    est.conformalize(parts.cal.Y, parts.cal.X, confidence_level=confidence_level)
-    rep = conformance(est.predict_set(test.Y), test.X, transform=est.transform)
-    return FittedContract(est, parts, method, preset, rep, raw)
+    extra = dict(calibration or {})
+    if extra.get("cluster_level") is not None:
+        if parts.cal.groups is None:
+            raise ConfigError("calibrating over episodes (cluster_level) needs D's episodes")
+        extra["clusters"] = parts.cal.groups
+    est.conformalize(
+        parts.cal.Y,
+        parts.cal.X,
+        confidence_level=confidence_level,
+        column_scale=column_scale,
+        rng=make_rng(child_seed(parts.seed, 2)),
+        **extra,
+    )
+    pset = est.predict_set(test.Y)
+    rep = conformance(pset, test.X, transform=est.transform)
+    ci = None
+    if parts.by == "groups" and test.groups is not None and test.n_groups >= 2:
+        ci = cluster_bootstrap(pset.contains(test.X), test.groups)
+    return FittedContract(est, parts, method, preset, rep, raw, ci)
 
 
 def _num(v: float) -> float | None:
@@ -203,10 +286,37 @@ def contract_card(
     n_pairs: int,
     command: str,
     file_sha256: str | None = None,
+    system: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The JSON card of a fitted contract (what ``fit-ppc --card`` writes beside the file)."""
+    """The JSON card of a fitted contract (what ``fit-ppc --card`` writes beside the file).
+
+    ``system``: the layout and constants the contract is meant for (``SystemSpec.to_dict()`` of
+    :mod:`percorr.runtime.system`: lane width, vehicle length, sensor range, "no lead" code),
+    recorded under ``"system"`` with the transform that handles "no lead".
+    """
     est = fitted.estimator
     val = est.val_loss
+    heldout = report_dict(fitted.heldout)
+    if fitted.heldout_cluster_ci is not None:
+        heldout["ci95_cluster_bootstrap"] = [_num(v) for v in fitted.heldout_cluster_ci]
+        heldout["groups"] = fitted.parts.test.n_groups
+    split_card: dict[str, Any] = {
+        **fitted.parts.split.to_dict(),
+        "order": ["test", "cal", "train", "val"],
+        "counts": fitted.parts.counts(),
+        "seed": fitted.parts.seed,
+    }
+    if fitted.parts.by != "rows":  # a row-wise card reads as it always did
+        split_card["by"] = fitted.parts.by
+        split_card["group_counts"] = fitted.parts.group_counts()
+    extra: dict[str, Any] = {}
+    if system is not None:
+        extra["system"] = dict(system)
+    if est.column_quantiles is not None:
+        extra["column_quantiles"] = dict(
+            zip(est.x_names, (float(v) for v in est.column_quantiles), strict=True)
+        )
+        extra["column_scaling"] = est.column_scaling
     return {
         "name": name,
         "method": fitted.method,
@@ -216,19 +326,16 @@ def contract_card(
         "y": list(est.y_names),
         "state": list(est.x_names),
         "e": list(est.e_names),
+        "uses_environment": uses_environment(est),
         "data": data_name,
         "data_sha256": data_sha256,
         "n_pairs": int(n_pairs),
-        "split": {
-            **fitted.parts.split.to_dict(),
-            "order": ["test", "cal", "train", "val"],
-            "counts": fitted.parts.counts(),
-            "seed": fitted.parts.seed,
-        },
+        "split": split_card,
         "seed": fitted.parts.seed,
         "confidence_level": est.confidence_level,
         "quantile": est.quantile,
-        "heldout": report_dict(fitted.heldout),
+        **extra,
+        "heldout": heldout,
         "heldout_raw": report_dict(fitted.heldout_raw),
         "train_seconds": round(est.fit_seconds, 2),
         "epochs": int(est.config.epochs),

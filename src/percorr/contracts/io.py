@@ -6,9 +6,12 @@ Layout (schema version 2)::
      "meta": "<JSON: config, y/x/e names, transform, quantile, confidence_level, best_epoch>",
      "tensors": {"y_mean": float64 tensor, ..., <estimator arrays>}}
 
-``transform`` is the contract's :class:`~percorr.contracts.transform.ContractTransform`
-(``to_dict`` form); ``y_mean``/``y_std`` normalise its feature columns (the y columns plus one seen
-flag per capped column), ``x_mean``/``x_std`` its (capped) target columns. Version 1 files (no
+``column_quantiles`` (optional, a list of one inflation per state column) is present only for a
+contract calibrated with ``column_scale="per_column"``; without it the one ``quantile`` serves
+every column. ``transform`` is the contract's
+:class:`~percorr.contracts.transform.ContractTransform` (``to_dict`` form); ``y_mean``/``y_std``
+normalise its feature columns (the y columns plus one seen flag per capped column),
+``x_mean``/``x_std`` its (capped) target columns. Version 1 files (no
 transform) are read as the identity transform.
 
 The file holds no timings or dates, so the same fit gives the same bytes (the training time is
@@ -67,6 +70,10 @@ def save_contract(est: PPCEstimator, path: str | Path) -> None:
         "confidence_level": est.confidence_level,
         "best_epoch": est.best_epoch,
     }
+    cols = est.column_quantiles
+    if cols is not None:  # written only when set: a shared-inflation file is what it always was
+        meta["column_quantiles"] = cols.tolist()
+        meta["column_scaling"] = est.column_scaling
     tensors = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in est.tensors().items()}
     blob = {
         "format": CONTRACT_FORMAT,
@@ -159,6 +166,11 @@ def load_contract(path: str | Path) -> PPCEstimator:
     q = meta["quantile"]
     if q is not None and not (isinstance(q, int | float) and np.isfinite(q)):
         raise ConfigError(f"{p}: conformal quantile must be a finite number, got {q!r}")
+    cols = est.column_quantiles
+    if cols is not None and (cols.shape != (len(est.x_names),) or not np.all(np.isfinite(cols))):
+        raise ConfigError(
+            f"{p}: column_quantiles must be {len(est.x_names)} finite numbers, got {cols.tolist()}"
+        )
     return est
 
 

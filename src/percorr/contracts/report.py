@@ -7,6 +7,12 @@ set width (all sets; opened sides at their opened value), the mean width of the 
 there, and the share opened (see :mod:`percorr.contracts.transform`). Array-only: writing the
 rows is :func:`percorr.experiment.conformance_report.write_conformance_report`.
 
+Clopper-Pearson treats every pair as independent. Pairs logged along episodes are not: with
+``cluster=True`` (``percorr conformance-report`` does this for data sets with an ``episode``
+column) each row also gets a cluster-bootstrap interval that resamples whole episodes
+(:func:`~percorr.contracts.conformal.cluster_bootstrap`), usually the wider one and the one to
+trust for such data.
+
 Example::
 
     rows = conformance_rows(load_default_contract(), {"D test": parts.test, "W1": ds_w1})
@@ -20,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from percorr.contracts.conformal import clopper_pearson, conformance
+from percorr.contracts.conformal import clopper_pearson, cluster_bootstrap, conformance
 from percorr.contracts.dataset import PairDataset
 from percorr.contracts.sets import Contract
 from percorr.contracts.transform import ContractTransform
@@ -42,6 +48,9 @@ class ConformanceRow:
         mean_size_std: geometric-mean side in training-std units, opened sides up to the cap
             (``"all"`` rows only).
         calibrated: whether the calibrated sets were used; confidence_level: the contract's.
+        groups: episodes among the pairs; cluster_low, cluster_high: the cluster-bootstrap
+            interval over them at ``ci_level`` (``None`` unless asked for and the data set has
+            groups).
     """
 
     dataset: str
@@ -58,9 +67,18 @@ class ConformanceRow:
     mean_size_std: float | None
     calibrated: bool
     confidence_level: float | None
+    groups: int | None = None
+    cluster_low: float | None = None
+    cluster_high: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """All fields; the cluster fields only when computed (a report without them reads as
+        it always did)."""
+        d = asdict(self)
+        if self.groups is None:
+            for k in ("groups", "cluster_low", "cluster_high"):
+                d.pop(k)
+        return d
 
 
 def conformance_rows(
@@ -69,14 +87,17 @@ def conformance_rows(
     *,
     calibrated: bool = True,
     ci_level: float = 0.95,
+    cluster: bool = False,
 ) -> list[ConformanceRow]:
     """Rows of the report for ``contract`` on every data set in ``datasets`` (in its order).
 
     Each data set must have the contract's y columns (same names, same order, when the contract
-    records them) and all of its state columns.
+    records them) and all of its state columns. ``cluster``: add the cluster-bootstrap interval
+    over the data set's groups (episodes) where it has at least two.
 
     Raises:
-        ConfigError: a data set lacks a column or has other y columns than the contract.
+        ConfigError: a data set lacks a column the contract reads (extra y columns, such as
+            confidence columns another contract reads, are left out).
     """
     if not datasets:
         raise ConfigError("the conformance report needs at least one data set")
@@ -87,16 +108,31 @@ def conformance_rows(
     rows: list[ConformanceRow] = []
     for name, ds in datasets.items():
         if y_names is not None and tuple(ds.y_names) != tuple(y_names):
-            raise ConfigError(
-                f"data set {name!r}: y columns {list(ds.y_names)} differ from the contract's "
-                f"{list(y_names)}"
-            )
+            missing = [n for n in y_names if n not in ds.y_names]
+            if missing:
+                raise ConfigError(
+                    f"data set {name!r} lacks the contract's y columns {missing} (it has "
+                    f"{list(ds.y_names)})"
+                )
+            ds = ds.select_y(y_names)  # a data set may log more than this contract reads
         part = ds.select_state(contract.x_names)
-        rep = conformance(
-            contract.predict_set(part.Y, calibrated=calibrated), part.X, transform=transform
-        )
+        pset = contract.predict_set(part.Y, calibrated=calibrated)
+        rep = conformance(pset, part.X, transform=transform)
         lo, hi = clopper_pearson(rep.k, rep.n, ci_level)
-        common = {"dataset": name, "n": rep.n, "calibrated": calibrated}
+        common: dict[str, Any] = {"dataset": name, "n": rep.n, "calibrated": calibrated}
+        inside_dim = (pset.lower <= part.X) & (pset.upper >= part.X)
+        groups = part.groups if cluster and part.n_groups >= 2 else None
+
+        def boot(covered: Any, groups: Any = groups) -> dict[str, Any]:
+            if groups is None:
+                return {}
+            c_lo, c_hi = cluster_bootstrap(covered, groups, ci_level)
+            return {
+                "groups": int(np.unique(groups).size),
+                "cluster_low": c_lo,
+                "cluster_high": c_hi,
+            }
+
         rows.append(
             ConformanceRow(
                 dimension="all",
@@ -110,7 +146,8 @@ def conformance_rows(
                 open_share=None,
                 mean_size_std=rep.mean_size_capped,
                 confidence_level=level,
-                **common,  # type: ignore[arg-type]
+                **common,
+                **boot(inside_dim.all(axis=1)),
             )
         )
         for j, col in enumerate(rep.names):
@@ -130,7 +167,8 @@ def conformance_rows(
                     open_share=float(rep.open_share[j]),
                     mean_size_std=None,
                     confidence_level=level,
-                    **common,  # type: ignore[arg-type]
+                    **common,
+                    **boot(inside_dim[:, j]),
                 )
             )
     return rows

@@ -29,11 +29,17 @@ The transform (one frozen value, applied identically in ``fit``, ``conformalize`
 
 :meth:`ContractTransform.auto` is what the estimators use when no transform is given: it caps the
 observation column named ``y_d_F`` (or ``d_F``) at the sensor range with a seen flag, and the
-state column ``d_F`` at the same range; with neither column present it is the identity.
+state column ``d_F`` at the same range; with neither column present it is the identity. **It goes
+by these names only**: a gap logged under another name (``gap``, ``front_distance``) gets no
+capping and no seen flag. Name the columns yourself with :meth:`ContractTransform.no_lead`
+(``percorr fit-ppc --no-lead Y:X``); the estimators warn when an observation or state column they
+do not cap looks like it holds a "not seen" code (:meth:`ContractTransform.unhandled_sentinels`:
+a share of the values sits exactly at the column's maximum, far above all the others).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
@@ -107,10 +113,31 @@ class ContractTransform:
         return ContractTransform()
 
     @staticmethod
+    def no_lead(
+        y_column: str | None,
+        x_column: str | None,
+        cap: float = DISTANCE_CAP,
+        sentinel: float = NO_LEAD_DISTANCE,
+    ) -> ContractTransform:
+        """The "no lead" handling for gap columns of any name: the observation column
+        ``y_column`` reports ``sentinel`` when nothing is seen (capped at ``cap``, plus a seen
+        flag), the state column ``x_column`` is learned capped at ``cap`` (either may be
+        ``None``). ``auto`` is ``no_lead("y_d_F", "d_F", 100, 1000)`` for percorr's names."""
+        return ContractTransform(
+            input_caps=() if y_column is None else ((y_column, cap),),
+            target_caps=() if x_column is None else ((x_column, cap),),
+            sentinel=sentinel,
+        )
+
+    @staticmethod
     def auto(
         y_names: Sequence[str], x_names: Sequence[str], cap: float = DISTANCE_CAP
     ) -> ContractTransform:
-        """The ACC default for these column names (identity when no distance column is there)."""
+        """The ACC default for these column names (identity when no distance column is there).
+
+        Only the names ``y_d_F``/``d_F`` (observation) and ``d_F`` (state) are recognised; for
+        other names use :meth:`no_lead`.
+        """
         ycols = [c for c in _Y_DISTANCE_NAMES if c in y_names][:1]
         xcols = [c for c in _X_DISTANCE_NAMES if c in x_names]
         return ContractTransform(
@@ -157,6 +184,64 @@ class ContractTransform:
                 raise ConfigError(
                     f"transform caps {role} column(s) {missing} that are not in {list(names)}"
                 )
+
+    def unhandled_sentinels(
+        self,
+        Y: FloatArray,
+        y_names: Sequence[str],
+        X: FloatArray | None = None,
+        x_names: Sequence[str] = (),
+    ) -> list[str]:
+        """Columns this transform leaves alone that look like they carry a "not seen" code.
+
+        A column is flagged when at least 1 % of its values (and at least 5) equal its maximum
+        exactly and that maximum lies above all other values, which take at least three
+        distinct values, by at least a quarter of their range: a sentinel such as 1000 m among
+        gaps of 0-100 m. A heuristic for a warning, not a rule: the column may mean something
+        else.
+        """
+        out = []
+        capped = {n for n, _ in self.input_caps} | {n for n, _ in self.target_caps}
+        blocks = [(np.asarray(Y, dtype=np.float64), list(y_names))]
+        if X is not None:
+            blocks.append((np.asarray(X, dtype=np.float64), list(x_names)))
+        for arr, names in blocks:
+            for j, name in enumerate(names):
+                if name in capped or arr.shape[0] < 20:
+                    continue
+                col = arr[:, j]
+                top = float(col.max())
+                at_top = col == top
+                k = int(at_top.sum())
+                if k < max(5, 0.01 * col.size) or k == col.size:
+                    continue
+                rest = col[~at_top]
+                span = float(rest.max() - rest.min())
+                if span <= 0.0 or np.unique(rest).size < 3:
+                    continue  # a flag or a few levels, not a measurement with a code
+                if top - float(rest.max()) >= 0.25 * span:
+                    out.append(name)
+        return out
+
+    def warn_unhandled(
+        self,
+        Y: FloatArray,
+        y_names: Sequence[str],
+        X: FloatArray | None = None,
+        x_names: Sequence[str] = (),
+    ) -> None:
+        """A :class:`UserWarning` naming the columns :meth:`unhandled_sentinels` flags."""
+        cols = self.unhandled_sentinels(Y, y_names, X, x_names)
+        if cols:
+            warnings.warn(
+                f"column(s) {cols} hold many values exactly at their maximum, far above the "
+                "rest (a 'not seen' code?), and the contract's transform does not cap them; if "
+                "they encode 'no lead', pass transform=ContractTransform.no_lead(<y column>, "
+                "<state column>, cap=<sensor range>, sentinel=<the code>) (percorr fit-ppc "
+                "--no-lead Y:X)",
+                UserWarning,
+                stacklevel=3,
+            )
 
     # -- input side ------------------------------------------------------------------------
     def feature_names(self, y_names: Sequence[str]) -> tuple[str, ...]:

@@ -24,6 +24,12 @@ def _ci(r: ConformanceRow) -> str:
     return f"{r.coverage:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]"
 
 
+def _cluster(r: ConformanceRow) -> str:
+    if r.groups is None or r.cluster_low is None or r.cluster_high is None:
+        return "-"
+    return f"[{r.cluster_low:.3f}, {r.cluster_high:.3f}] ({r.groups} episodes)"
+
+
 def _width(r: ConformanceRow) -> str:
     if r.mean_width is None:
         return "-"
@@ -42,12 +48,14 @@ def markdown_table(rows: Sequence[ConformanceRow]) -> str:
     for r in rows:
         by.setdefault(r.dataset, {})[r.dimension] = r
     level = rows[0].ci_level
+    clustered = any(r.groups is not None for r in rows)
     head = ["data", "n", f"coverage [{100 * level:.0f} % CI]"]
+    head += ["cluster bootstrap over episodes"] if clustered else []
     head += [f"{d} coverage" for d in dims] + [f"{d} width" for d in dims]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, rs in by.items():
         a = rs["all"]
-        cells = [name, str(a.n), _ci(a)]
+        cells = [name, str(a.n), _ci(a)] + ([_cluster(a)] if clustered else [])
         cells += [_ci(rs[d]) for d in dims] + [_width(rs[d]) for d in dims]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -64,7 +72,7 @@ def write_conformance_report(
     csv_path, md_path = stem.with_suffix(".csv"), stem.with_suffix(".md")
     dicts = [r.as_dict() for r in rows]
     with open(csv_path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(dicts[0]))
+        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for d in dicts for k in d)))
         w.writeheader()
         w.writerows(dicts)
     text = [f"## {title}", "", markdown_table(rows)]
@@ -82,8 +90,9 @@ def conformance_report(
     title: str = "Conformance of the contract",
     notes: str = "",
     calibrated: bool = True,
+    cluster: bool = False,
 ) -> list[ConformanceRow]:
     """:func:`conformance_rows` + :func:`write_conformance_report` in one call; returns the rows."""
-    rows = conformance_rows(contract, datasets, calibrated=calibrated)
+    rows = conformance_rows(contract, datasets, calibrated=calibrated, cluster=cluster)
     write_conformance_report(rows, out_stem, title, notes)
     return rows
