@@ -22,10 +22,13 @@ if TYPE_CHECKING:  # the names below, for type checkers and IDEs
         ConformanceReport,
         box_score,
         clopper_pearson,
+        cluster_bootstrap,
         conformal_quantile,
         conformance,
+        per_column_inflation,
     )
     from percorr.contracts.dataset import PairDataset, load_dataset
+    from percorr.contracts.domain import InputDomain
     from percorr.contracts.estimators import (
         ESTIMATORS,
         BNNConfig,
@@ -49,6 +52,7 @@ if TYPE_CHECKING:  # the names below, for type checkers and IDEs
         fit_on_split,
         split_dataset,
     )
+    from percorr.contracts.groupwise import GroupCalibration, calibrate_groups
     from percorr.contracts.io import (
         SHIPPED_CONTRACTS,
         load_contract,
@@ -57,16 +61,35 @@ if TYPE_CHECKING:  # the names below, for type checkers and IDEs
         save_contract,
         shipped_contract_path,
     )
+    from percorr.contracts.onpolicy import (
+        CoverageRecord,
+        RoundRecord,
+        closed_loop_coverage,
+        on_policy_rounds,
+    )
     from percorr.contracts.report import ConformanceRow, conformance_rows
     from percorr.contracts.sets import Contract, SampleSet
     from percorr.contracts.transform import DISTANCE_CAP, ContractTransform
 
 _HOME: dict[str, str] = {
     **dict.fromkeys(
-        ("ConformanceReport", "box_score", "clopper_pearson", "conformal_quantile", "conformance"),
+        (
+            "ConformanceReport",
+            "box_score",
+            "clopper_pearson",
+            "cluster_bootstrap",
+            "conformal_quantile",
+            "conformance",
+            "per_column_inflation",
+        ),
         "conformal",
     ),
+    **dict.fromkeys(
+        ("CoverageRecord", "RoundRecord", "closed_loop_coverage", "on_policy_rounds"), "onpolicy"
+    ),
     **dict.fromkeys(("PairDataset", "load_dataset"), "dataset"),
+    "InputDomain": "domain",
+    **dict.fromkeys(("GroupCalibration", "calibrate_groups"), "groupwise"),
     **dict.fromkeys(
         (
             "ESTIMATORS",
@@ -139,17 +162,24 @@ __all__ = [
     "Contract",
     "ContractSplit",
     "ContractTransform",
+    "CoverageRecord",
     "DeepEnsembleConfig",
     "DeepEnsembleEstimator",
     "FittedContract",
+    "GroupCalibration",
+    "InputDomain",
     "MCDropoutConfig",
     "MCDropoutEstimator",
     "PPCEstimator",
     "PairDataset",
+    "RoundRecord",
     "SampleSet",
     "SplitParts",
     "box_score",
+    "calibrate_groups",
     "clopper_pearson",
+    "closed_loop_coverage",
+    "cluster_bootstrap",
     "conformal_quantile",
     "conformance",
     "conformance_rows",
@@ -160,6 +190,8 @@ __all__ = [
     "load_dataset",
     "load_default_contract",
     "make_estimator",
+    "on_policy_rounds",
+    "per_column_inflation",
     "save_contract",
     "shipped_contract_path",
     "split_dataset",

@@ -24,14 +24,17 @@ from scipy import stats
 from percorr.contracts.sets import SampleSet
 from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError
-from percorr.types import FloatArray, IntArray
+from percorr.types import BoolArray, FloatArray, IntArray
 
 __all__ = [
     "ConformanceReport",
     "box_score",
     "clopper_pearson",
+    "cluster_bootstrap",
+    "column_scores",
     "conformal_quantile",
     "conformance",
+    "per_column_inflation",
 ]
 
 
@@ -155,3 +158,94 @@ def conformance(
         mean_width_bounded=np.asarray(bounded, dtype=np.float64),
         mean_size_capped=float(size_capped.mean()),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# correlated pairs: a cluster bootstrap over groups (episodes)
+# ---------------------------------------------------------------------------------------------
+def cluster_bootstrap(
+    covered: BoolArray,
+    groups: IntArray,
+    confidence: float = 0.95,
+    *,
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile interval of a coverage over pairs that come in groups (episodes).
+
+    Pairs logged along one episode are correlated, so Clopper-Pearson (which treats them as
+    independent) is too narrow. The cluster bootstrap resamples whole groups with replacement
+    (``n_boot`` times, from ``seed``) and takes the coverage ``sum k_g / sum n_g`` of each
+    resample; the interval is its ``(1 -+ confidence) / 2`` percentiles. With one pair per
+    group it is the ordinary bootstrap. Needs at least 2 groups.
+    """
+    cov = np.asarray(covered, dtype=bool).ravel()
+    g = np.asarray(groups).ravel()
+    if cov.shape != g.shape or cov.size == 0:
+        raise ConfigError(f"covered and groups must be (n,) arrays of one length, got {cov.shape}")
+    if not 0.0 < confidence < 1.0:
+        raise ConfigError(f"confidence must be in (0, 1), got {confidence}")
+    _, inverse = np.unique(g, return_inverse=True)
+    k_g = np.bincount(inverse, weights=cov.astype(np.float64))
+    n_g = np.bincount(inverse).astype(np.float64)
+    m = n_g.size
+    if m < 2:
+        raise ConfigError("a cluster bootstrap needs at least 2 groups")
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, m, size=(n_boot, m))
+    rates = k_g[draws].sum(axis=1) / n_g[draws].sum(axis=1)
+    a = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(rates, [a, 1.0 - a])
+    return float(lo), float(hi)
+
+
+# ---------------------------------------------------------------------------------------------
+# per-column scaling of the box score
+# ---------------------------------------------------------------------------------------------
+def column_scores(lower: FloatArray, upper: FloatArray, x: FloatArray) -> FloatArray:
+    """``(B, D)`` signed per-column scores ``max(lo_j - x_j, x_j - hi_j)``: ``<= q_j`` exactly
+    when ``x_j`` lies in the column's interval moved outward by ``q_j``."""
+    return np.asarray(np.maximum(lower - x, x - upper))
+
+
+def per_column_inflation(
+    scores: FloatArray, confidence_level: float, scale_rows: BoolArray
+) -> tuple[FloatArray, dict[str, list[float] | float | int]]:
+    """Per-column inflations ``q (D,)`` from per-column scores ``(n, D)`` (:func:`column_scores`).
+
+    One inflation shared by all columns (the joint score of :func:`box_score`) makes the columns
+    whose set is wide for their errors over-covered, to pay for the one that misses most. Here
+    each column's score is first put on a common footing: on the rows ``scale_rows`` (a part of
+    the calibration pairs set aside for it), its median ``m_j`` and its ``confidence_level``
+    quantile give the column's scale ``s_j = quantile_j - m_j``; the normalised joint score
+    ``max_j (r_j - m_j) / s_j`` of the other rows is then calibrated as usual (its
+    split-conformal quantile ``t``), and column ``j`` is inflated by ``q_j = m_j + t s_j``. The
+    set holds the true state exactly when the normalised score is at most ``t``, so the joint
+    coverage keeps the split-conformal guarantee (for test pairs exchangeable with the
+    calibration rows, given the scale rows), while every column reaches ``t`` at the same
+    quantile of its own errors.
+
+    Returns ``q`` and a JSON-ready record (``median``, ``scale``, ``threshold``, counts).
+    """
+    r = np.asarray(scores, dtype=np.float64)
+    sel = np.asarray(scale_rows, dtype=bool)
+    if r.ndim != 2 or sel.shape != (r.shape[0],):
+        raise ConfigError(f"scores must be (n, D) and scale_rows (n,), got {r.shape}, {sel.shape}")
+    a, b = r[sel], r[~sel]
+    if a.shape[0] < 2:
+        raise ConfigError(f"per-column scaling needs >= 2 scale rows, got {a.shape[0]}")
+    med = np.median(a, axis=0)
+    spread = np.quantile(a, confidence_level, axis=0) - med
+    pos = spread[spread > 1e-12]
+    floor = float(pos.min()) if pos.size else 1.0
+    spread = np.where(spread > 1e-12, spread, floor)
+    t = conformal_quantile(np.max((b - med) / spread, axis=1), confidence_level)
+    q = med + t * spread
+    record: dict[str, list[float] | float | int] = {
+        "median": med.tolist(),
+        "scale": spread.tolist(),
+        "threshold": t,
+        "scale_rows": int(a.shape[0]),
+        "calibration_rows": int(b.shape[0]),
+    }
+    return np.asarray(q, dtype=np.float64), record

@@ -317,6 +317,8 @@ def contract_card(
             zip(est.x_names, (float(v) for v in est.column_quantiles), strict=True)
         )
         extra["column_scaling"] = est.column_scaling
+    if est.calibration is not None:  # group- or episode-level calibration (groupwise)
+        extra["calibration"] = est.calibration.to_dict()
     return {
         "name": name,
         "method": fitted.method,

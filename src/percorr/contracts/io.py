@@ -8,7 +8,10 @@ Layout (schema version 2)::
 
 ``column_quantiles`` (optional, a list of one inflation per state column) is present only for a
 contract calibrated with ``column_scale="per_column"``; without it the one ``quantile`` serves
-every column. ``transform`` is the contract's
+every column. ``calibration`` (optional) is the record of a group-conditional calibration
+(:class:`~percorr.contracts.groupwise.GroupCalibration`); ``input_domain`` the range of the
+training inputs (:class:`~percorr.contracts.domain.InputDomain`; absent in older files).
+``transform`` is the contract's
 :class:`~percorr.contracts.transform.ContractTransform` (``to_dict`` form); ``y_mean``/``y_std``
 normalise its feature columns (the y columns plus one seen flag per capped column),
 ``x_mean``/``x_std`` its (capped) target columns. Version 1 files (no
@@ -50,7 +53,9 @@ __all__ = [
 CONTRACT_FORMAT = "percorr.ppc"
 CONTRACT_SCHEMA_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
-SHIPPED_CONTRACTS = ("default", "paper_bnn")  # fitted on D, in percorr/data/contracts/
+# shipped in percorr/data/contracts/: the default and the paper-preset BNN fitted on D, and the
+# CQR that reads h's confidence columns, calibrated over episodes (fitted on 20,000 pairs)
+SHIPPED_CONTRACTS = ("default", "paper_bnn", "confidence")
 _SHIPPED_DIR = "data/contracts"
 _CARD_KEYS = ("method", "preset", "data_sha256", "split", "seed", "confidence_level", "heldout")
 _META_KEYS = ("config", "y_names", "x_names", "e_names", "quantile", "confidence_level")
@@ -74,6 +79,10 @@ def save_contract(est: PPCEstimator, path: str | Path) -> None:
     if cols is not None:  # written only when set: a shared-inflation file is what it always was
         meta["column_quantiles"] = cols.tolist()
         meta["column_scaling"] = est.column_scaling
+    if est.calibration is not None:  # group-conditional calibration (contracts.groupwise)
+        meta["calibration"] = est.calibration.to_dict()
+    if est.input_domain is not None:  # the training inputs' range (contracts.domain)
+        meta["input_domain"] = est.input_domain.to_dict()
     tensors = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in est.tensors().items()}
     blob = {
         "format": CONTRACT_FORMAT,

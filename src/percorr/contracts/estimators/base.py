@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, Self
@@ -21,11 +22,18 @@ import numpy as np
 import torch
 
 from percorr.contracts import _nets
-from percorr.contracts.conformal import box_score, conformal_quantile
+from percorr.contracts.conformal import (
+    box_score,
+    column_scores,
+    conformal_quantile,
+    per_column_inflation,
+)
+from percorr.contracts.domain import InputDomain
+from percorr.contracts.groupwise import GroupCalibration, calibrate_groups
 from percorr.contracts.sets import SampleSet
 from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError, NotFittedError
-from percorr.types import FloatArray
+from percorr.types import FloatArray, IntArray
 from percorr.util.threads import one_blas_thread
 
 __all__ = ["VALIDATION_EVERY", "PPCEstimator"]
@@ -91,6 +99,14 @@ class PPCEstimator(ABC):
         self.config: Any = config
         self._fitted = False
         self._q: float | None = None
+        # per-column inflations (normalisation units) of conformalize(column_scale="per_column");
+        # None: the one inflation _q for every column
+        self._q_cols: FloatArray | None = None
+        self.column_scaling: dict[str, Any] | None = None
+        # group-conditional calibration (conformalize(groups=..., score=...)); None otherwise
+        self._calib: GroupCalibration | None = None
+        # the range of the training inputs (contracts.domain); None for files that predate it
+        self.input_domain: InputDomain | None = None
         self.confidence_level: float | None = None
         self.fit_seconds = 0.0
         self.train_loss: list[float] = []
@@ -172,6 +188,8 @@ class PPCEstimator(ABC):
             else ContractTransform.auto(self.y_names, self.x_names)
         )
         tf.check(self.y_names, self.x_names)
+        tf.warn_unhandled(Y, self.y_names, X, self.x_names)
+        self._warn_unused(E, validation)
         self.transform = tf
         self.feature_names = tf.feature_names(self.y_names)
         F = tf.features(Y, self.y_names)
@@ -190,9 +208,31 @@ class PPCEstimator(ABC):
         self.train_loss, self.val_loss, self.best_epoch = log.train, log.val, log.best_epoch
         self._freeze(rng)
         self._fitted = True
+        self.input_domain = InputDomain.from_data(Y, self.y_names)
         self._q = None
+        self._q_cols = None
+        self._calib = None
+        self.column_scaling = None
         self.confidence_level = None
         return self
+
+    def _warn_unused(self, E: FloatArray, validation: object) -> None:
+        """Say so when ``E`` or the ``keep_best`` setting would silently do nothing."""
+        if E.shape[1] and not getattr(self.config, "predict_env", False):
+            warnings.warn(
+                f"the {self.kind} estimator does not use the environment columns E "
+                f"{list(self.e_names)}: the set depends on y alone (only the BNN with "
+                "predict_env=True regresses E, as an extra output)",
+                UserWarning,
+                stacklevel=3,
+            )
+        if getattr(self.config, "keep_best", False) and validation is None:
+            warnings.warn(
+                f"keep_best=True keeps the best validation epoch, but no validation= pairs "
+                f"were given: the {self.kind} estimator keeps its last epoch",
+                UserWarning,
+                stacklevel=3,
+            )
 
     def _normalised_validation(
         self, validation: tuple[FloatArray, FloatArray, FloatArray | None]
@@ -218,7 +258,18 @@ class PPCEstimator(ABC):
         return np.asarray((self.transform.features(Y, self.y_names) - self.y_mean) / self.y_std)
 
     def conformalize(
-        self, Y_cal: FloatArray, X_cal: FloatArray, *, confidence_level: float = 0.9
+        self,
+        Y_cal: FloatArray,
+        X_cal: FloatArray,
+        *,
+        confidence_level: float = 0.9,
+        column_scale: str = "shared",
+        scale_fraction: float = 1.0 / 3.0,
+        rng: np.random.Generator | None = None,
+        groups: int = 1,
+        score: str = "additive",
+        clusters: IntArray | None = None,
+        cluster_level: float | None = None,
     ) -> Self:
         """Split conformal calibration of the box on held-out pairs; returns ``self``.
 
@@ -226,16 +277,86 @@ class PPCEstimator(ABC):
         so that the held-out coverage of the box is at least ``confidence_level`` for data
         exchangeable with ``(Y_cal, X_cal)``. Scores are computed on the (capped) target; see
         :mod:`percorr.contracts.transform` for why this covers the true state as well.
+
+        ``column_scale="shared"`` (default): one inflation for every column (the joint box
+        score). ``"per_column"``: each column's score is normalised first, on a random
+        ``scale_fraction`` of the pairs (drawn with ``rng``), and the rest calibrates, so that no
+        column is over-covered to pay for another
+        (:func:`~percorr.contracts.conformal.per_column_inflation`).
+
+        ``groups > 1`` or ``score="normalized"`` (both need ``column_scale="per_column"``):
+        group-conditional calibration, ``groups`` groups cut by the raw set's size, each with its
+        own threshold, and with ``score="normalized"`` an inflation proportional to the raw
+        set's half-width (:mod:`percorr.contracts.groupwise`).
+
+        ``clusters`` (``(n,)`` ids of the calibration pairs' episodes) with ``cluster_level``
+        ``beta``: each threshold is calibrated over episodes, so that a new episode like the
+        calibration ones has at least ``confidence_level`` of its pairs covered with probability
+        ``beta`` (needs ``column_scale="per_column"``; the column scales are then set on whole
+        episodes, a ``scale_fraction`` of them).
         """
         self._require_fit("conformalize")
         Y_cal = _as_float_2d(Y_cal, "Y_cal", len(self.y_names))
         X_cal = _as_float_2d(X_cal, "X_cal", len(self.x_names))
         if X_cal.shape[0] != Y_cal.shape[0]:
             raise ConfigError("Y_cal and X_cal need the same number of rows")
+        if column_scale not in ("shared", "per_column"):
+            raise ConfigError(
+                f"column_scale must be 'shared' or 'per_column', got {column_scale!r}"
+            )
+        grouped = groups != 1 or score != "additive" or cluster_level is not None
+        if grouped and column_scale != "per_column":
+            raise ConfigError(
+                "groups > 1, score='normalized' or cluster_level calibrate per column: pass "
+                "column_scale='per_column' as well"
+            )
+        if (clusters is None) != (cluster_level is None):
+            raise ConfigError("pass clusters= (episode ids) and cluster_level= together")
         _, lo, hi = self._raw_rows(self.features(Y_cal))
         tn = (self.transform.target(X_cal, self.x_names) - self.x_mean) / self.x_std
-        scores = box_score(lo, hi, tn, np.ones(len(self.x_names)))
-        self._q = conformal_quantile(scores, confidence_level)
+        self._calib = None
+        if column_scale == "per_column":
+            if rng is None or not 0.0 < scale_fraction < 1.0:
+                raise ConfigError(
+                    "column_scale='per_column' needs rng= and 0 < scale_fraction < 1 (the "
+                    "share of the calibration pairs that sets the column scales)"
+                )
+            n = Y_cal.shape[0]
+            rows = np.zeros(n, dtype=bool)
+            if clusters is None:
+                rows[rng.permutation(n)[: round(scale_fraction * n)]] = True
+            else:
+                ids = np.asarray(clusters).ravel()
+                if ids.shape != (n,):
+                    raise ConfigError(f"clusters must be ({n},) episode ids, got {ids.shape}")
+                uniq = np.unique(ids)
+                rows = np.isin(ids, rng.permutation(uniq)[: round(scale_fraction * uniq.size)])
+        if grouped:
+            cal = calibrate_groups(
+                lo,
+                hi,
+                tn,
+                confidence_level,
+                rows,
+                n_groups=groups,
+                score=score,  # type: ignore[arg-type]
+                clusters=clusters,
+                cluster_level=cluster_level,
+            )
+            self._calib = cal
+            self._q = float(cal.thresholds.max())
+            self._q_cols = None
+            self.column_scaling = cal.to_dict()
+        elif column_scale == "per_column":
+            q_cols, record = per_column_inflation(column_scores(lo, hi, tn), confidence_level, rows)
+            self._q = float(q_cols.max())
+            self._q_cols = q_cols
+            self.column_scaling = {"mode": "per_column", **record}
+        else:
+            scores = box_score(lo, hi, tn, np.ones(len(self.x_names)))
+            self._q = conformal_quantile(scores, confidence_level)
+            self._q_cols = None
+            self.column_scaling = None
         self.confidence_level = float(confidence_level)
         return self
 
@@ -258,7 +379,11 @@ class PPCEstimator(ABC):
                 "(or pass calibrated=False for the raw hull)"
             )
         s, lo, hi = self._raw_rows(self.features(Y))
-        q = float(self._q) if calibrated and self._q is not None else 0.0
+        q: float | FloatArray = float(self._q) if calibrated and self._q is not None else 0.0
+        if calibrated and self._q_cols is not None:
+            q = self._q_cols
+        if calibrated and self._calib is not None:
+            q = self._calib.inflation(lo, hi)
         sd, mu = self.x_std, self.x_mean
         return SampleSet(
             samples=s * sd + mu,
@@ -266,7 +391,7 @@ class PPCEstimator(ABC):
             upper=self.transform.open_upper((hi + q) * sd + mu, self.x_names),
             names=self.x_names,
             scale=sd,
-            quantile=q,
+            quantile=float(np.min(q)),
             calibrated=bool(calibrated),
         )
 
@@ -277,8 +402,20 @@ class PPCEstimator(ABC):
 
     @property
     def quantile(self) -> float | None:
-        """Conformal inflation in normalisation units (``None`` before calibration)."""
+        """Conformal inflation in normalisation units (``None`` before calibration; with
+        per-column scaling the largest column's, see :attr:`column_quantiles`)."""
         return self._q
+
+    @property
+    def column_quantiles(self) -> FloatArray | None:
+        """``(D,)`` per-column inflations (normalisation units), or ``None`` when one
+        inflation serves every column."""
+        return None if self._q_cols is None else self._q_cols.copy()
+
+    @property
+    def calibration(self) -> GroupCalibration | None:
+        """The group-conditional calibration, or ``None`` for a shared or per-column one."""
+        return self._calib
 
     @property
     def n_samples(self) -> int:
@@ -300,6 +437,15 @@ class PPCEstimator(ABC):
         for k in ("y_mean", "y_std", "x_mean", "x_std", "e_mean", "e_std"):
             setattr(self, k, np.asarray(tensors[k], dtype=np.float64))
         self._q = meta["quantile"]
+        cols = meta.get("column_quantiles")
+        self._q_cols = None if cols is None else np.asarray(cols, dtype=np.float64)
+        self.column_scaling = meta.get("column_scaling")
+        dom = meta.get("input_domain")
+        self.input_domain = None if dom is None else InputDomain.from_dict(dom)
+        grouped = meta.get("calibration")
+        self._calib = (
+            None if grouped is None else GroupCalibration.from_dict(grouped, len(self.x_names))
+        )
         self.confidence_level = meta["confidence_level"]
         self.fit_seconds = float(meta.get("fit_seconds", 0.0))
         self._restore(tensors)
