@@ -30,6 +30,7 @@ from percorr.experiment.grid import scenario_grid
 from percorr.experiment.loops import RobustController, RobustStep, make_corrected_loop
 from percorr.experiment.runner import run_closed_loop
 from percorr.perception import LearnedObserver, load_perception
+from percorr.perception.learned import CONFIDENCE_COLUMNS
 from percorr.runtime.corrector import Contract, RuntimeCorrector
 from percorr.runtime.invariant import load_invariant_set
 from percorr.runtime.motion import ChassisTracker
@@ -53,6 +54,17 @@ def _percentiles(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
 
 
+def _contract_input(contract: Contract, y: np.ndarray, h: LearnedObserver) -> np.ndarray:
+    """What ``contract`` reads for h's ``y``: its y columns, and h's confidence columns of the
+    same frames (``percorr.perception.learned.CONFIDENCE_COLUMNS``) when it reads them."""
+    names = tuple(getattr(contract, "y_names", ()))
+    if not names or names == ("y_theta", "y_d_L", "y_d_F"):
+        return y
+    cols = dict(zip(("y_theta", "y_d_L", "y_d_F"), y.T, strict=True))
+    cols.update(zip(CONFIDENCE_COLUMNS, h.confidence.T, strict=True))
+    return np.column_stack([cols[n] for n in names])
+
+
 def measure(contract: Contract, quick: bool) -> dict[str, float]:
     """The group's figures for ``contract`` (see the module docstring)."""
     scenarios = scenario_grid()
@@ -61,6 +73,7 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
     h = LearnedObserver(load_perception(camera=world.camera))
     h.reset(world.batch)
     y, _ = h.observe(world, False)
+    y_in = _contract_input(contract, y, h)  # y, and h's confidence columns if it reads them
     v_e = world.ego_speed
     ctx = np.zeros((world.batch, STATE_DIM))
     ctx[:, V_E], ctx[:, V_F] = v_e, v_e
@@ -69,11 +82,11 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     with one_thread():
         paper = RuntimeCorrector(contract, inv)
-        p50, p99 = _percentiles(lambda: paper.correct(y, ctx), repeats)
+        p50, p99 = _percentiles(lambda: paper.correct(y_in, ctx), repeats)
         out["correction_latency_b54_p50_ms"] = round(p50, 3)
         out["correction_latency_b54_p99_ms"] = round(p99, 3)
         for vc in (ValueCorrector(contract, inv, "value"), ValueCorrector(contract, inv)):
-            _, p99 = _percentiles(partial(vc.correct, y, ctx), repeats)
+            _, p99 = _percentiles(partial(vc.correct, y_in, ctx), repeats)
             out[f"correction_latency_b54_p99_ms_{vc.choice}"] = round(p99, 3)
         tracker = ChassisTracker(Chassis())
         tracker.reset(v_e)
@@ -84,7 +97,7 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
         memory = base.init_memory(world.batch, world.set_speed)
 
         def robust_step() -> None:
-            shared.candidates = corrector.candidates(contract.predict_set(y), y, v_e, v_e)
+            shared.candidates = corrector.candidates(contract.predict_set(y_in), y, v_e, v_e)
             shared.lead_speed = v_e
             robust.act(y, v_e, memory, world.dt)
 

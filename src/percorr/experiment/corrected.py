@@ -80,6 +80,7 @@ def monitor_record(
         "monitor_fired_lateral": monitor.fired_lateral.astype(np.float64),
         "monitor_fired_gap": monitor.fired_gap.astype(np.float64),
         "monitor_fallback": monitor.fallback.astype(np.float64),
+        "monitor_outside": monitor.outside.astype(np.float64),
         "raw_lower": raw[0],
         "raw_upper": raw[1],
     }
@@ -147,6 +148,11 @@ class CorrectedObserver(PerceptionView):
             self._record.update(self.environment.update(y).record())
         if self.monitor is not None:
             self._record.update(monitor_record(self.monitor, full_box(step.raw_set)))
+        grow = getattr(self.pipeline.contract, "last_grow", None)
+        if grow is not None and grow.shape[0] == y.shape[0]:  # the adaptive inflation's move
+            full = np.zeros((y.shape[0], STATE_DIM))
+            full[:, list(SET_COLUMNS)] = grow
+            self._record["adapt_grow"] = full
         return step.y_hat, frame
 
     def _step_record(self, y: FloatArray, step: PipelineStep) -> dict[str, FloatArray]:

@@ -92,6 +92,10 @@ MONITOR_COLUMNS = (
     "monitor_gap_rate",
     "false_alarm_rate",
     "fallback_mode_rate",
+    "outside_domain_rate",
+    "outside_false_alarm_rate",
+    "widened_rate",
+    "false_widening_rate",
     "safe_action_rate",
     "raw_set_coverage",
 )
@@ -108,7 +112,9 @@ def monitor_rows(
 
     ``false_alarm_rate``: share of steps where the monitor fired although the true state lay in
     the new (unfiltered) set. ``raw_set_coverage``: share of steps whose true state lay in the
-    new set.
+    new set. ``outside_domain_rate``: share of steps whose observation left the contract's input
+    domain (the monitor's domain check); ``outside_false_alarm_rate``: those of them whose new
+    set held the true state all the same.
     """
     ex = log.extras
     out = []
@@ -135,13 +141,26 @@ def monitor_rows(
             fired = ex["monitor_fired"][run, i] > 0.5
             row["false_alarm_rate"] = float((fired & inside).mean())
             row["raw_set_coverage"] = float(inside.mean())
+            outside = (
+                ex["monitor_outside"][run, i] > 0.5 if "monitor_outside" in ex else fired & False
+            )
+            # the domain check fired though the contract's set held the true state
+            row["outside_false_alarm_rate"] = float((outside & inside).mean())
+            if "adapt_grow" in ex:  # adaptive inflation: how often it widened, and needlessly
+                grow = ex["adapt_grow"][run, i]
+                wide = np.any(grow > 0.0, axis=1)
+                static = np.all((x >= lo + grow) & (x <= hi - grow), axis=1)
+                row["widened_rate"] = float(wide.mean())
+                row["false_widening_rate"] = float((wide & static).mean())
         else:
             row["false_alarm_rate"] = nan
             row["raw_set_coverage"] = nan
+            row["outside_false_alarm_rate"] = nan
         row["monitor_rate"] = rate("monitor_fired")
         row["monitor_lateral_rate"] = rate("monitor_fired_lateral")
         row["monitor_gap_rate"] = rate("monitor_fired_gap")
         row["fallback_mode_rate"] = rate("monitor_fallback")
+        row["outside_domain_rate"] = rate("monitor_outside")
         row["safe_action_rate"] = rate("fallback") if "safe_lateral" in ex else nan
         out.append(row)
     return out
@@ -257,6 +276,7 @@ COMPARISON_COLUMNS = (
     "fallback_rate",
     "monitor_rate",
     "false_alarm_rate",
+    "outside_domain_rate",
     "safe_action_rate",
 )
 
@@ -329,6 +349,7 @@ def corrector_comparison(out: Path, labels: Sequence[str]) -> list[dict[str, Any
                 "fallback_rate": s["mean_fallback_rate_corrected"],
                 "monitor_rate": col("monitor_rate"),
                 "false_alarm_rate": col("false_alarm_rate"),
+                "outside_domain_rate": col("outside_domain_rate"),
                 "safe_action_rate": col("safe_action_rate"),
             }
         )

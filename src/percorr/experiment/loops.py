@@ -40,6 +40,7 @@ from percorr.experiment.corrected import (
 )
 from percorr.experiment.perceived import PerceptionView, perception_for
 from percorr.perception import LearnedObserver
+from percorr.runtime.adaptive import AdaptiveConfig, AdaptiveContract
 from percorr.runtime.corrector import RuntimeCorrector
 from percorr.runtime.invariant import GridInvariantSet, load_invariant_set
 from percorr.runtime.monitor import (
@@ -354,7 +355,14 @@ def make_corrected_loop(
     mon: ConsistencyMonitor | None = None
     if monitor:
         cfg = monitor if isinstance(monitor, MonitorConfig) else MonitorConfig()
-        mon = ConsistencyMonitor(cfg, tracker)
+        domain = getattr(contract, "input_domain", None) if cfg.domain else None
+        mon = ConsistencyMonitor(cfg, tracker, domain=domain)
+        if cfg.adapt > 0.0:
+            if choice == "robust":
+                raise ConfigError("the adaptive inflation (adapt > 0) runs with paper or value")
+            contract = AdaptiveContract(
+                contract, AdaptiveConfig(gamma=cfg.adapt, target=cfg.adapt_target), mon
+            )
     if choice == "robust":
         corrector = RobustCorrector(inv, tracker, robust)
         shared = RobustStep()

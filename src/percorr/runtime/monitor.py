@@ -29,9 +29,13 @@ that both contain it intersect. Each step, per channel (lateral: ``theta, d_L``;
   the last set it used, moved through its own motion.
 
 The monitor's :attr:`ConsistencyMonitor.fallback` mode starts when it fires and lasts until the
-sets have agreed for ``hold`` seconds. In that mode the controller wrapper
-(:class:`FallbackPolicy`) slows the car to ``fallback_speed`` and adds ``gap_time * v_E`` to the
-gap it keeps (the lead is reported that much closer).
+sets have agreed for ``hold`` seconds. Given the contract's input domain (``domain=``, the range
+of its training inputs, :class:`~percorr.contracts.domain.InputDomain`), it also starts when an
+observation leaves that domain (:attr:`ConsistencyMonitor.outside`: the contract's guarantee
+says nothing there) and lasts until the observations have been back inside for ``hold``
+seconds. In that mode the controller wrapper (:class:`FallbackPolicy`) slows the car to
+``fallback_speed`` and adds ``gap_time * v_E`` to the gap it keeps (the lead is reported that
+much closer).
 
 Constants and why: ``hold = 1 s`` and ``gap_time = 1 s`` are RSS's response time (the time the
 car allows itself to react, also the speed PID's time scale ``1 / k_p``); ``fallback_speed =
@@ -52,6 +56,7 @@ from typing import Any, Literal, Protocol, TypeVar, cast
 
 import numpy as np
 
+from percorr.contracts.domain import InputDomain
 from percorr.contracts.sets import Contract, SampleSet
 from percorr.errors import ConfigError
 from percorr.runtime.motion import ChassisTracker, MotionBounds, propagate_box
@@ -82,6 +87,9 @@ class MonitorConfig:
     gap_time: float = 1.0  # [s] extra gap kept in fallback mode: gap_time * v_E
     vote_window: int = 5  # "vote": the new set and the last vote_window - 1 ones, propagated
     vote_misses: int = 1  # "vote": how many of them may miss the true state on each face
+    domain: bool = True  # fall back outside the contract's input domain, when it has one
+    adapt: float = 0.0  # > 0: the sets widen after firings by this step (runtime.adaptive)
+    adapt_target: float = 0.02  # the firing rate taken as normal by the adaptive inflation
 
     def __post_init__(self) -> None:
         if self.tighten not in TIGHTEN_MODES or self.tighten_gap not in TIGHTEN_MODES:
@@ -100,9 +108,14 @@ class ConsistencyMonitor:
     (returns the set to use), :meth:`end_step` with the applied controls.
     """
 
-    def __init__(self, config: MonitorConfig, tracker: ChassisTracker):
+    def __init__(
+        self, config: MonitorConfig, tracker: ChassisTracker, domain: InputDomain | None = None
+    ):
         self.config = config
         self.tracker = tracker
+        self.domain = domain
+        self.outside = np.zeros(0, dtype=bool)
+        self._inside_steps = np.zeros(0, dtype=np.int64)
         self._lo = np.zeros((0, 3))
         self._hi = np.zeros((0, 3))
         self._have = np.zeros(0, dtype=bool)
@@ -137,6 +150,8 @@ class ConsistencyMonitor:
         self.fired_lateral = np.zeros(batch, dtype=bool)
         self.fired_gap = np.zeros(batch, dtype=bool)
         self.fallback = np.zeros(batch, dtype=bool)
+        self.outside = np.zeros(batch, dtype=bool)
+        self._inside_steps = np.full(batch, 1 << 30, dtype=np.int64)
 
     def select(self, rows: IntArray) -> None:
         """Keep the scenes ``rows`` (in that order); the others leave the batch."""
@@ -155,6 +170,8 @@ class ConsistencyMonitor:
             "fired_lateral",
             "fired_gap",
             "fallback",
+            "outside",
+            "_inside_steps",
         ):
             a = getattr(self, name)
             if a.shape[0] == b:
@@ -164,6 +181,18 @@ class ConsistencyMonitor:
             if a.ndim > 1 and a.shape[1] == b:
                 setattr(self, name, a[:, rows])
         self.tracker.select(rows)
+
+    def check_domain(self, Y: FloatArray) -> None:
+        """Mark the observations ``Y (B, D)`` (the contract's inputs) that leave the contract's
+        input domain (:attr:`outside`); :meth:`filter` then keeps those scenes in the fallback
+        mode until they have been inside for ``hold`` seconds. Without a domain: nothing."""
+        if self.domain is None:
+            return
+        out = self.domain.outside(Y)
+        if self._inside_steps.shape[0] != out.shape[0]:
+            self.reset(out.shape[0])
+        self.outside = out
+        self._inside_steps = np.where(out, 0, self._inside_steps + 1)
 
     @property
     def fired(self) -> BoolArray:
@@ -220,8 +249,10 @@ class ConsistencyMonitor:
         self.fired_lateral, self.fired_gap = fired_by
         fired_any = self.fired
         self._agree_steps = np.where(fired_any, 0, self._agree_steps + 1)
-        hold_steps = round(self.config.hold / self.tracker.dt)
-        self.fallback = np.asarray(self._agree_steps < max(hold_steps, 1))
+        hold_steps = max(round(self.config.hold / self.tracker.dt), 1)
+        self.fallback = np.asarray(self._agree_steps < hold_steps)
+        if self.domain is not None:
+            self.fallback = self.fallback | (self._inside_steps < hold_steps)
         self._used_lo, self._used_hi = out_lo, out_hi
         self._new_lo, self._new_hi = lo, hi
         samples = np.clip(pset.samples, out_lo[:, None, :], out_hi[:, None, :])
@@ -288,6 +319,7 @@ class MonitoredContract:
 
     def predict_set(self, Y: FloatArray, *, calibrated: bool = True) -> SampleSet:
         self.last_raw = self.contract.predict_set(Y, calibrated=calibrated)
+        self.monitor.check_domain(Y)
         return self.monitor.filter(self.last_raw)
 
 

@@ -129,11 +129,17 @@ class CorrectionPipeline:
         """Start ``batch`` new scenes."""
         if self.monitor is not None:
             self.monitor.reset(batch)
+        reset = getattr(self.contract, "reset", None)  # a contract with per-scene state
+        if callable(reset):
+            reset(batch)
 
     def select(self, rows: IntArray) -> None:
         """Keep the scenes ``rows`` (in that order); the others leave the batch."""
         if self.monitor is not None:
             self.monitor.select(rows)
+        select = getattr(self.contract, "select", None)
+        if callable(select):
+            select(rows)
 
     def step(
         self, y: FloatArray, context: FloatArray | None = None, v_e: FloatArray | None = None
@@ -151,6 +157,7 @@ class CorrectionPipeline:
             if v_e is None:
                 raise ConfigError("a pipeline with a monitor needs the odometry speed v_e")
             self.monitor.begin_step(v_e)
+            self.monitor.check_domain(y)
         raw = self.contract.predict_set(y, calibrated=self.corrector.calibrated)
         used = raw if self.monitor is None else self.monitor.filter(raw)
         out = self.corrector.correct_set(used, y, context)
