@@ -27,7 +27,7 @@ from percorr.experiment.collect import (
     track_ids,
     write_collection,
 )
-from percorr.perception.learned import LearnedObserver
+from percorr.perception.learned import CONFIDENCE_COLUMNS, LearnedObserver
 from percorr.perception.perfect import perfect_observer
 from percorr.rng import make_rng
 from percorr.runtime.lane_filter import FILTERED_Y_COLUMNS
@@ -76,6 +76,9 @@ def small() -> Collection:
     return collect_run(60, SMALL_W, ("T3",), seed=3, progress=False, config=SMALL)
 
 
+GRID = ("W1", "W2", "W3", "W4", "W5", "W6")
+
+
 def test_plan_sizes_kinds_and_safe_starts() -> None:
     plans = plan_scenes(CONTRACT_WEATHERS, ("T1", "T2", "T3"), 5000, make_rng(0))
     # just enough scenes for >= 4 logged steps per pair: 5000 * 4 / 250 steps per scene
@@ -99,6 +102,18 @@ def test_plan_sizes_kinds_and_safe_starts() -> None:
     # at least one scene per weather, however few the pairs
     assert len(plan_scenes(CONTRACT_WEATHERS, ("T1",), 10, make_rng(1))) == 20
     assert track_ids(("T3", "T1", "my.toml")) == {"T3": 3, "T1": 1, "my.toml": 102}
+
+
+def test_grid_plan_is_every_weather_and_track_repeated() -> None:
+    """The plan the test-weather pairs keep: 1,800 pairs in W1-W6 on T1-T3 are two rounds of
+    the 18 weather x track cells (36 scenes), kinds rotating; the compact plan needs 29."""
+    grid = plan_scenes(GRID, ("T1", "T2", "T3"), 1800, make_rng(1), CollectConfig(plan="grid"))
+    assert len(grid) == 36
+    cells = [(p.scenario.weather, p.scenario.track) for p in grid]
+    assert cells[:18] == [(w, t) for w in GRID for t in ("T1", "T2", "T3")] == cells[18:]
+    assert len(plan_scenes(GRID, ("T1", "T2", "T3"), 1800, make_rng(1))) == 29
+    with pytest.raises(ConfigError, match="plan"):
+        CollectConfig(plan="random")
 
 
 def test_coverage_numbers() -> None:
@@ -305,3 +320,16 @@ def test_lane_filter_collection_writes_the_filtered_columns_and_the_same_truth(
     assert filt < raw
     path = write_collection(run, tmp_path / "Df.parquet")
     assert load_dataset(path).y_names == FILTERED_Y_COLUMNS
+
+
+def test_confidence_columns_add_columns_and_change_no_pair() -> None:
+    """The confidence columns are extra y columns: the pairs themselves stay bit for bit, so a
+    y-only contract measured on a data set with them gives what it gave without."""
+    plain = collect_run(40, ("CW05",), ("T1",), seed=3, progress=False)
+    conf = collect_run(40, ("CW05",), ("T1",), seed=3, progress=False, confidence=True)
+    assert conf.dataset.y_names == plain.dataset.y_names + CONFIDENCE_COLUMNS
+    assert np.array_equal(conf.dataset.Y[:, :3], plain.dataset.Y)
+    assert np.array_equal(conf.dataset.X, plain.dataset.X)
+    c = conf.dataset.Y[:, 3:]
+    assert np.all(np.isfinite(c)) and np.all(c[:, CONFIDENCE_COLUMNS.index("c_img_contrast")] > 0)
+    assert conf.dataset.select_y(plain.dataset.y_names).Y.tolist() == plain.dataset.Y.tolist()

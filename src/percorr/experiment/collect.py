@@ -113,6 +113,9 @@ class CollectConfig:
 
     duration: float = 12.5  # [s] length of every episode
     oversample: float = 4.0  # >= 1: at least this many run steps per requested pair
+    # "compact": as few scenes as give the steps; "grid": every weather x track, repeated (the
+    # plan before 2026-12-22, kept for the test-weather pairs so their numbers stay as they were)
+    plan: str = "compact"
     bias_std: float = 0.8  # [m] stationary std of the lateral bias added to the seen d_L
     bias_length: float = 25.0  # [m] correlation length of the bias along the road
     bias_max: float = 1.45  # [m] the bias is clipped to +-bias_max
@@ -136,6 +139,8 @@ class CollectConfig:
                 raise ConfigError(f"CollectConfig.{name} must be >= 0, got {value}")
         if self.oversample < 1.0:
             raise ConfigError(f"CollectConfig.oversample must be >= 1, got {self.oversample}")
+        if self.plan not in ("compact", "grid"):
+            raise ConfigError(f"CollectConfig.plan must be 'compact' or 'grid', got {self.plan!r}")
         if not 1.0 <= self.duration <= 600.0:
             raise ConfigError(f"CollectConfig.duration must be in [1, 600] s, got {self.duration}")
         if self.max_offset > 1.5 or self.max_heading > 0.5:
@@ -244,6 +249,28 @@ def _lead_and_gap(
     return lead, gap, v_lead, _safe_speed(ego, gap, v_lead, margin), margin
 
 
+def _scene_cells(
+    n_weathers: int, n_tracks: int, n_pairs: int, config: CollectConfig
+) -> list[tuple[int, int, str]]:
+    """``(weather index, track index, kind)`` of every scene of a run, in order."""
+    steps = max(round(config.duration / DT), 1)
+    if config.plan == "grid":
+        combos = n_weathers * n_tracks
+        replicas = max(1, math.ceil(config.oversample * n_pairs / (combos * steps)))
+        return [
+            (wi, ti, _KIND_CYCLE[(wi * n_tracks + ti + rep) % len(_KIND_CYCLE)])
+            for rep in range(replicas)
+            for wi in range(n_weathers)
+            for ti in range(n_tracks)
+        ]
+    n_scenes = max(n_weathers, math.ceil(config.oversample * n_pairs / steps))
+    cells = []
+    for k in range(n_scenes):
+        wi, rep = k % n_weathers, k // n_weathers
+        cells.append((wi, (wi + rep) % n_tracks, _KIND_CYCLE[(wi + rep) % len(_KIND_CYCLE)]))
+    return cells
+
+
 def plan_scenes(
     weathers: Sequence[str],
     tracks: Sequence[str],
@@ -254,17 +281,13 @@ def plan_scenes(
     """The scenes of one run: as many as give ``config.oversample * n_pairs`` steps (at least
     one per weather), weathers in turn; each weather's scenes go through the tracks in turn and
     through the kinds (half ``follow``), so that every weather gets every track and kind as soon
-    as it has enough scenes."""
+    as it has enough scenes. With ``config.plan == "grid"``: every weather x track, repeated
+    until there are enough steps, kinds rotating (the plan before 2026-12-22)."""
     ws, lengths = _resolve(weathers, tracks)
     ids = track_ids(tracks)
-    steps = max(round(config.duration / DT), 1)
-    n_scenes = max(len(ws), math.ceil(config.oversample * n_pairs / steps))
     plans: list[ScenePlan] = []
-    for k in range(n_scenes):
-        wi, rep = k % len(ws), k // len(ws)
-        ti = (wi + rep) % len(tracks)
+    for k, (wi, ti, kind) in enumerate(_scene_cells(len(ws), len(tracks), n_pairs, config)):
         w_name, t_name = weathers[wi], tracks[ti]
-        kind = _KIND_CYCLE[(wi + rep) % len(_KIND_CYCLE)]
         set_speed = _u(rng, config.min_set_speed, config.max_set_speed)
         lead, gap, v_lead, ego, margin = _lead_and_gap(kind, rng, set_speed, config.duration)
         heading = _u(rng, -config.max_heading, config.max_heading)

@@ -64,17 +64,28 @@ def collect_test_weathers(
     seed: int = CONFORMANCE_SEED,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Pairs collected as D is, but in the test weathers W1-W6 (data not in D), by weather.
+    """Pairs collected as D is, but in the test weathers W1-W6 (data not in D), by weather,
+    with h's confidence columns (``collect --confidence``).
 
     Also written to ``out/conformance/test_weathers.parquet``. Returns ``{weather: PairDataset}``
     plus ``"W1-W6"``, all of them pooled.
     """
     import numpy as np
 
-    from percorr.experiment.collect import collect_run, write_collection
+    from percorr.experiment.collect import CollectConfig, collect_run, write_collection
     from percorr.experiment.grid import GRID_WEATHERS
 
-    run = collect_run(n_pairs, weathers=GRID_WEATHERS, seed=seed, progress=progress)
+    # with h's confidence columns, for contracts that read them (the others read y alone;
+    # the columns change no pair); scenes planned as before 2026-12-22, so these pairs, and
+    # every contract's numbers on them, are what they were
+    run = collect_run(
+        n_pairs,
+        weathers=GRID_WEATHERS,
+        seed=seed,
+        progress=progress,
+        config=CollectConfig(plan="grid"),
+        confidence=True,
+    )
     (out / "conformance").mkdir(parents=True, exist_ok=True)
     write_collection(run, out / "conformance" / "test_weathers.parquet")
     ds = run.dataset
