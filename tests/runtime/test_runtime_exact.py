@@ -233,7 +233,7 @@ def _filtered(tighten: str, tighten_gap: str, hold: float = 1.0):
     mon._have = np.array([True, True, True, False])
     mon._lo, mon._hi, mon._raw_lo, mon._raw_hi = PAST_LO, PAST_HI, RAW_LO, RAW_HI
     samples = np.stack([NEW_LO - 5.0, NEW_HI + 5.0, 0.5 * (NEW_LO + NEW_HI)], axis=1)
-    pset = SampleSet(samples, NEW_LO, NEW_HI, NAMES, np.ones(3), 0.25, False)
+    pset = SampleSet(samples, NEW_LO, NEW_HI, NAMES, np.ones(3), 0.25, True)
     return mon, mon.filter(pset)
 
 
@@ -282,7 +282,7 @@ def test_filter_intersects_each_channel_as_configured(tighten, tighten_gap, lo, 
     np.testing.assert_array_equal(out.samples[:, 0], out.lower)
     np.testing.assert_array_equal(out.samples[:, 1], out.upper)
     np.testing.assert_array_equal(out.samples[:, 2], np.clip(0.5 * (NEW_LO + NEW_HI), lo, hi))
-    assert (out.quantile, out.calibrated, out.names) == (0.25, False, NAMES)
+    assert (out.quantile, out.calibrated, out.names) == (0.25, True, NAMES)
     np.testing.assert_array_equal(mon._new_lo, NEW_LO)
 
 
