@@ -5,9 +5,9 @@ collected afresh, is what its card says and what it was calibrated for.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import pickle
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -77,14 +77,24 @@ def evil(tmp_path: Path) -> Iterator[tuple[dict[str, Path], Path]]:
     assert not marker.exists()
 
 
+def _unpickle_freely(path: Path) -> None:
+    """Unpickle a file with no restriction at all: its pickle stream (a torch file's is the
+    ``data.pkl`` inside its zip archive), as a loader without ``weights_only`` would."""
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            stream = next(n for n in archive.namelist() if n.endswith("/data.pkl"))
+            data = archive.read(stream)
+    else:
+        data = path.read_bytes()
+    pickle.loads(data)  # the control: the unsafe load the loaders must not do
+
+
 def test_the_crafted_files_do_run_code_when_unpickled_freely(tmp_path: Path) -> None:
-    """The control: without ``weights_only`` every crafted file creates the marker, so the
-    refusals below are refusals of a real payload."""
+    """The control: unpickled without restriction every crafted file creates the marker, so
+    the refusals below are refusals of a real payload."""
     for name in ("contract", "weights", "bare", "pickle"):
         marker = tmp_path / f"marker_{name}"
-        path = _evil_files(tmp_path, marker)[name]
-        with contextlib.suppress(RuntimeError):  # a plain pickle is no torch file, after it ran
-            torch.load(path, weights_only=False, map_location="cpu")
+        _unpickle_freely(_evil_files(tmp_path, marker)[name])
         assert marker.exists(), name
 
 
