@@ -142,7 +142,9 @@ def monitor_rows(
             row["false_alarm_rate"] = float((fired & inside).mean())
             row["raw_set_coverage"] = float(inside.mean())
             outside = (
-                ex["monitor_outside"][run, i] > 0.5 if "monitor_outside" in ex else fired & False
+                ex["monitor_outside"][run, i] > 0.5
+                if "monitor_outside" in ex
+                else np.zeros_like(fired)
             )
             # the domain check fired though the contract's set held the true state
             row["outside_false_alarm_rate"] = float((outside & inside).mean())
