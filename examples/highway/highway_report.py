@@ -62,6 +62,12 @@ def summarise(episodes: Sequence[Any], seeds: int) -> dict[str, Any]:
                 "pairs": int(steps.sum()),
             }
         row["fallback_share"] = float(sum(e.fallback for e in eps) / max(steps.sum(), 1))
+        row["monitor_fired_share"] = float(sum(e.fired for e in eps) / max(steps.sum(), 1))
+        row["monitor_fallback_share"] = float(
+            sum(e.monitor_fallback for e in eps) / max(steps.sum(), 1)
+        )
+        row["cut_ins"] = int(sum(e.cut_ins for e in eps))
+        row["collided_after_cut_in"] = int(sum(e.collided_after_cut_in for e in eps))
         row["seconds_per_episode"] = float(np.mean([e.seconds for e in eps]))
         out["methods"][m] = row
     key = {(e.method, e.seed, e.episode): e.safe for e in episodes}
@@ -219,8 +225,9 @@ def markdown(
         "## Closed loop: the final contract, every method on the same episodes",
         "",
         "| method | safe | lane departures | collisions | distance [m] | closed-loop coverage "
-        "[Clopper-Pearson] | cluster bootstrap | no candidate in R | s / episode |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "[Clopper-Pearson] | cluster bootstrap | no candidate in R | monitor fired / in fallback "
+        "| collisions within 2 s of a cut-in | s / episode |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, row in summary["methods"].items():
         cov = row.get("coverage")
@@ -237,6 +244,8 @@ def markdown(
             f"{_ci(row['departed'])} ({row['departed_count']}) | "
             f"{_ci(row['collided'])} ({row['collided_count']}) | {_ci(row['distance'], 0)} | "
             f"{cov_txt} | {boot} | {row['fallback_share']:.3f} | "
+            f"{row['monitor_fired_share']:.3f} / {row['monitor_fallback_share']:.3f} | "
+            f"{row['collided_after_cut_in']} of {row['collided_count']} | "
             f"{row['seconds_per_episode']:.2f} |"
         )
     L += [
@@ -244,7 +253,11 @@ def markdown(
         "Rates: mean over the seeds of each seed's share of episodes, with a 95 % Student-t "
         "interval over the seeds; counts over all episodes in brackets. Coverage: the true "
         "state inside the contract's set for h's observation, over every step of the method's "
-        "own loop (for perfect and raw: the contract evaluated on their loops, not used).",
+        "own loop (for perfect and raw: the contract evaluated on their loops, not used). "
+        "No candidate in R, monitor fired, in fallback: shares of all steps. A cut-in: the "
+        "true gap shrank by more than 5 m in one step to less than 40 m (another car entered "
+        "the lane close ahead); a collision within 2 s of one followed a new lead's arrival rather "
+        "than the gap to one lead.",
         "",
         "## Paired tests against raw perception (McNemar, exact, over episodes x seeds)",
         "",

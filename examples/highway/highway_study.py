@@ -28,10 +28,17 @@ this file is what a researcher would write around percorr for it:
      percorr's ``ChassisTracker`` (``KinematicChassis``), straight lanes (``kappa_max = 0``),
      the lead's braking and acceleration bounds of highway-env's IDM (6 and 3 m/s^2).
 
-   percorr's ``ConsistencyMonitor`` is not run: it moves the gap's set through one step assuming
-   one lead that moves continuously, while highway-v0's cars change lanes into and out of the
-   ego's lane, so the gap jumps (a cut-in shrinks it by tens of metres in one step); the monitor
-   would then find the sets disjoint and coast on a propagated set that excludes the true gap.
+   * ``monitored``: ``channelwise`` behind percorr's ``ConsistencyMonitor`` on the lateral
+     channel only (``check_gap=False``): the monitor moves the gap's set through one step
+     assuming one lead that moves continuously, while highway-v0's cars change lanes into and
+     out of the ego's lane, so the gap jumps (a cut-in shrinks it by tens of metres in one step)
+     and a gap firing would mark a new lead, not a miss. In its fallback mode the set speed is
+     capped at 15 m/s (the lowest set speed of the data) and the gap kept 1 s * v_E longer.
+
+   Each episode also counts the steps at which the true gap shrank by more than ``CUT_IN`` in
+   one step to less than ``CUT_IN_RANGE`` (another car entered the lane close ahead), and
+   whether one of them came in the last 2 s before a collision, so that collisions after a new
+   lead's arrival are told apart from the others.
 
 Results: ``<out>/episodes.csv`` (one line per episode and method), ``<out>/rounds.json``,
 ``<out>/summary.json`` and, with ``--markdown``, the results page (summary and page:
@@ -97,8 +104,11 @@ from percorr.rng import make_rng
 from percorr.runtime import (
     AccContext,
     ChassisTracker,
+    ConsistencyMonitor,
     CorrectionPipeline,
+    FallbackPolicy,
     GridInvariantSet,
+    MonitorConfig,
     MotionBounds,
     RobustConfig,
     RobustCorrector,
@@ -106,8 +116,8 @@ from percorr.runtime import (
     ValueCorrector,
 )
 
-METHODS = ("perfect", "raw", "paper", "value", "channelwise", "robust")
-CORRECTORS = ("paper", "value", "channelwise", "robust")
+METHODS = ("perfect", "raw", "paper", "value", "channelwise", "monitored", "robust")
+CORRECTORS = ("paper", "value", "channelwise", "monitored", "robust")
 TRANSFORM = ContractTransform.no_lead("y_d_F", "d_F", cap=100.0, sentinel=HIGHWAY.no_lead_distance)
 SPLIT = ContractSplit(test=0.15, cal=0.20, val=0.15)
 CQR = {"hidden": (64, 64), "epochs": 80, "batch_size": 64, "n_samples": 64}
@@ -115,6 +125,9 @@ Y_NAMES = ("y_theta", "y_d_L", "y_d_F")
 X_NAMES = ("theta", "d_L", "d_F")
 E_NAMES = ("fog", "rain")
 LOG_EVERY = 2  # [steps] between logged pairs
+CUT_IN = 5.0  # [m] a drop of the true gap in one step larger than this is a new lead
+CUT_IN_RANGE = 40.0  # [m] ... when the new lead is this close (a cut-in, not a far car)
+CUT_IN_WINDOW = 2.0  # [s] a collision this soon after a cut-in counts as following one
 
 
 @dataclass(frozen=True)
@@ -146,6 +159,10 @@ class Episode:
     steps: int
     covered: int  # steps whose true state lay in the contract's set for h's y
     fallback: int  # steps where no candidate of the set lay in R
+    fired: int  # steps at which the consistency monitor fired (monitored only)
+    monitor_fallback: int  # steps in the monitor's fallback mode (monitored only)
+    cut_ins: int  # steps at which the true gap shrank by more than CUT_IN
+    collided_after_cut_in: bool  # a collision within CUT_IN_WINDOW of a cut-in
     seconds: float
 
 
@@ -171,6 +188,10 @@ def correctors(
         lead_speed_max=40.0,
         lane_width=HIGHWAY.lane_width,
     )
+    monitor = ConsistencyMonitor(
+        MonitorConfig(bounds=bounds, check_gap=False, fallback_speed=15.0),
+        ChassisTracker(KinematicChassis()),
+    )
     return {
         "paper": CorrectionPipeline(RuntimeCorrector(contract, rset, system=HIGHWAY)),
         "value": CorrectionPipeline(
@@ -178,6 +199,10 @@ def correctors(
         ),
         "channelwise": CorrectionPipeline(
             ValueCorrector(contract, rset, "channelwise", observe=HIGHWAY.observe)
+        ),
+        "monitored": CorrectionPipeline(
+            ValueCorrector(contract, rset, "channelwise", observe=HIGHWAY.observe),
+            monitor=monitor,
         ),
         "robust": RobustCorrector(
             rset, ChassisTracker(KinematicChassis()), RobustConfig(lattice=5, bounds=bounds)
@@ -213,7 +238,12 @@ def run_episode(
     if isinstance(runtime, CorrectionPipeline):
         runtime.reset(1)
     ys, xs = [], []
-    covered = fallback = steps = 0
+    covered = fallback = steps = fired = in_fallback = cut_ins = 0
+    last_cut_in = -(10**9)
+    fallback_now = np.zeros(1, dtype=bool)
+    policy = None
+    if isinstance(runtime, CorrectionPipeline) and runtime.monitor is not None:
+        policy = FallbackPolicy(runtime.monitor.config)
     departed = collided = False
     x = scene.state()
     if isinstance(runtime, RobustCorrector):
@@ -233,9 +263,14 @@ def run_episode(
         elif method == "raw":
             y_ctl = y[None]
         elif isinstance(runtime, CorrectionPipeline):
-            step = runtime.step(y[None], known.context(y[None], v_e))
+            step = runtime.step(y[None], known.context(y[None], v_e), v_e)
             y_ctl, pset = step.y_hat, step.raw_set
             fallback += int(step.correction.fallback[0])
+            if policy is not None:
+                fallback_now = np.asarray(step.fallback_mode)
+                fired += int(step.fired[0])  # type: ignore[index]
+                in_fallback += int(fallback_now[0])
+                y_ctl = policy.observation(y_ctl, v_e, fallback_now)
         elif isinstance(runtime, RobustCorrector):
             assert contract is not None
             pset = contract.predict_set(y[None])
@@ -253,9 +288,17 @@ def run_episode(
                 pset = contract.predict_set(y[None])
             covered += int(pset.contains(x[None, 4:7])[0])
         if controls is None:
-            accel, delta = act(y_ctl, v_e, mem, p, d_ref, v_set, time_gap)
+            v_cap = (
+                v_set
+                if policy is None
+                else float(policy.set_speed(np.array([v_set]), fallback_now)[0])
+            )
+            accel, delta = act(y_ctl, v_e, mem, p, d_ref, v_cap, time_gap)
         else:
             accel, delta = from_controls(controls)
+        if policy is not None:
+            runtime.feedback(to_controls(accel, delta))  # type: ignore[union-attr]
+        gap_before = x[6]
         mem = update(mem, y_ctl, p)
         known.advance(v_e, mem.lead_speed(v_e), DT)
         crashed, truncated = scene.step(float(accel[0]), float(delta[0]))
@@ -263,6 +306,9 @@ def run_episode(
         x = scene.state()
         if isinstance(runtime, RobustCorrector):
             runtime.tracker.advance(to_controls(accel, delta), np.array([x[2]]))
+        if gap_before - x[6] > CUT_IN and x[6] < CUT_IN_RANGE:
+            cut_ins += 1
+            last_cut_in = t
         departed = bool(abs(x[5]) >= HALF_LANE)
         collided = bool(crashed)
         if departed or collided or truncated:
@@ -280,6 +326,10 @@ def run_episode(
         steps=steps,
         covered=covered,
         fallback=fallback,
+        fired=fired,
+        monitor_fallback=in_fallback,
+        cut_ins=cut_ins,
+        collided_after_cut_in=collided and (steps - 1 - last_cut_in) * DT <= CUT_IN_WINDOW,
         seconds=time.perf_counter() - t0,
     )
     pairs = {

@@ -91,6 +91,10 @@ def test_every_method_runs_in_the_loop(hw, env, rset, fitted) -> None:
         ep.seed, ep.episode = 0, 0
         assert ep.steps >= 1 and 0 <= ep.covered <= ep.steps
         assert ep.safe == (not (ep.departed or ep.collided))
+        assert 0 <= ep.monitor_fallback <= ep.steps and ep.fired <= ep.monitor_fallback
+        if method != "monitored":  # only that method runs the consistency monitor
+            assert ep.fired == ep.monitor_fallback == 0
+        assert ep.collided_after_cut_in <= ep.collided
         eps.append(ep)
     # the same episode seed: the same traffic start and weather for every method
     assert len({(e.fog, e.rain) for e in eps}) == 1

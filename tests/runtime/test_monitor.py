@@ -115,6 +115,22 @@ def test_a_jump_fires_coasts_on_the_propagated_set_and_holds_the_fallback():
     assert fallback == [True] * 9 + [False] * 3
 
 
+@pytest.mark.parametrize("check_gap", [True, False])
+def test_a_gap_jump_fires_only_when_the_gap_channel_is_checked(check_gap: bool) -> None:
+    mon = ConsistencyMonitor(MonitorConfig(check_gap=check_gap), ChassisTracker(Chassis()))
+    u = _straight(mon, 10.0, 1)
+    mon.filter(_set(*_box((0.0, 0.0, 40.0), (0.02, 0.2, 3.0), 1)))
+    mon.end_step(u)
+    mon.begin_step(np.full(1, 10.0))
+    used = mon.filter(_set(*_box((0.0, 0.0, 15.0), (0.02, 0.2, 2.0), 1)))  # a car cuts in
+    assert not mon.fired_lateral.any()
+    assert bool(mon.fired_gap[0]) is check_gap and bool(mon.fallback[0]) is check_gap
+    if check_gap:  # coasting on the propagated gap (37 m less the ego's 0.5 m of travel)
+        assert used.lower[0, 2] == pytest.approx(36.5, abs=0.01)
+    else:  # the new set, as it is
+        assert (used.lower[0, 2], used.upper[0, 2]) == (13.0, 17.0)
+
+
 def test_fallback_policy_caps_the_set_speed_and_widens_the_gap():
     cfg = MonitorConfig(fallback_speed=9.0, gap_time=1.0)
     policy = FallbackPolicy(cfg)

@@ -15,10 +15,11 @@ from percorr.cli import sim as _sim  # noqa: F401
 from percorr.cli import evaluate as _evaluate  # noqa: F401
 
 # Data and contracts: train-perception, perception-report, collect, fit-ppc, conformance,
-# conformance-report, compare-ppc, fit-env, env-report
+# conformance-report, compare-ppc, onpolicy, fit-env, env-report
 from percorr.cli import perception as _perception  # noqa: F401
 from percorr.cli import collect as _collect  # noqa: F401
 from percorr.cli import contracts as _contracts  # noqa: F401
+from percorr.cli import onpolicy as _onpolicy  # noqa: F401
 from percorr.cli import environment as _environment  # noqa: F401
 
 # Correctors and guarantees: invariant-set, audit-risk, theorem1-lane, evaluate-correctors

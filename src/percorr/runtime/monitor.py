@@ -28,6 +28,11 @@ that both contain it intersect. Each step, per channel (lateral: ``theta, d_L``;
   detectably failed to conform (the monitor *fires*). The set used is ``P_t``: the car coasts on
   the last set it used, moved through its own motion.
 
+The gap channel's propagation assumes one lead that moves continuously. On roads where other
+cars cut in (the lead changes and the gap jumps by tens of metres in one step) a firing would be
+a new lead, not a miss: ``check_gap=False`` leaves the gap channel out (the new set is used as it
+is, and only the lateral channel can fire).
+
 The monitor's :attr:`ConsistencyMonitor.fallback` mode starts when it fires and lasts until the
 sets have agreed for ``hold`` seconds. Given the contract's input domain (``domain=``, the range
 of its training inputs, :class:`~percorr.contracts.domain.InputDomain`), it also starts when an
@@ -82,6 +87,7 @@ class MonitorConfig:
     bounds: MotionBounds = field(default_factory=MotionBounds)
     tighten: Tighten = "off"  # lateral channel: what to intersect the new set with on agreement
     tighten_gap: Tighten = "all"  # gap channel: the same (see the module docstring)
+    check_gap: bool = True  # False: the gap channel is neither compared nor tightened
     hold: float = 1.0  # [s] fallback lasts until the sets have agreed this long
     fallback_speed: float = 9.0  # [m/s] set speed cap in fallback mode
     gap_time: float = 1.0  # [s] extra gap kept in fallback mode: gap_time * v_E
@@ -219,10 +225,10 @@ class ConsistencyMonitor:
         have = self._have
         out_lo, out_hi = lo.copy(), hi.copy()
         fired_by: list[BoolArray] = []
-        for cols, mode in (
-            (slice(0, 2), self.config.tighten),
-            (slice(2, 3), self.config.tighten_gap),
-        ):
+        channels: list[tuple[slice, Tighten]] = [(slice(0, 2), self.config.tighten)]
+        if self.config.check_gap:
+            channels.append((slice(2, 3), self.config.tighten_gap))
+        for cols, mode in channels:
             p_lo, p_hi = self._lo[:, cols], self._hi[:, cols]
             agree = np.all(np.maximum(lo[:, cols], p_lo) <= np.minimum(hi[:, cols], p_hi), axis=1)
             fired = have & ~agree
@@ -246,6 +252,8 @@ class ConsistencyMonitor:
                 out_hi[:, cols] = np.where(tight[:, None], t_hi, hi[:, cols])
             out_lo[:, cols] = np.where(fired[:, None], p_lo, out_lo[:, cols])
             out_hi[:, cols] = np.where(fired[:, None], p_hi, out_hi[:, cols])
+        if not self.config.check_gap:
+            fired_by.append(np.zeros(b, dtype=bool))
         self.fired_lateral, self.fired_gap = fired_by
         fired_any = self.fired
         self._agree_steps = np.where(fired_any, 0, self._agree_steps + 1)

@@ -55,6 +55,7 @@ class CQREstimator(PPCEstimator):
     kind = "cqr"
     config_cls = CQRConfig
     presets: ClassVar[dict[str, dict[str, Any]]] = _BASELINE_PRESETS
+    _rows_independent = True  # _raw's products are per observation
 
     def _sizes(self) -> list[int]:
         return [len(self.feature_names), *self.config.hidden, 2 * len(self.x_names)]
@@ -106,7 +107,8 @@ class CQREstimator(PPCEstimator):
 
     def _raw(self, yn: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         d = len(self.x_names)
-        out = _nets.mlp_forward_np(yn, self._layers)
+        # a stack of (1, in) products, one per observation (see _rows_independent)
+        out = _nets.mlp_forward_np(yn[:, None, :], self._layers)[:, 0, :]
         lo = np.minimum(out[:, :d], out[:, d:])
         hi = np.maximum(out[:, :d], out[:, d:])
         s = lo[:, None, :] + self._u * (hi - lo)[:, None, :]
