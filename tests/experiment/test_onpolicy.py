@@ -120,11 +120,16 @@ def test_rounds_in_the_world_measure_each_contract_on_its_own_loop(tmp_path: Pat
     assert all(0 < r.pairs <= 8 and r.episodes == 1 for r in records)
     assert records[0].data_pairs == len(data) + records[0].pairs
     assert [s["seeds"] for s in safety] == [[600], [700]]
+    assert [len(s["safe_by_scene"]) for s in safety] == [1, 1]
     assert (tmp_path / "round_0.pt").is_file() and (tmp_path / "round_1.pt").is_file()
     payload = json.loads((tmp_path / "rounds.json").read_text(encoding="utf-8"))
     assert len(payload["rounds"]) == 2 and payload["scenarios"] == [short.name]
-    table = rounds_table(payload["rounds"])
-    assert table.count("\n") == 4 and "| 2 | round 1 |" in table
+    first = payload["first_on_last_seeds"]  # round 0's contract on round 2's scene
+    assert first["seeds"] == [700] and first["last_vs_first"]["pairs"] == 1
+    assert 0 < first["closed_loop"]["n"] <= 8
+    table = rounds_table(payload)
+    assert "| 2 | round 1 |" in table and "| 2 | round 0 |" in table
+    assert "McNemar" in table
     assert tuple(contract.x_names) == ("theta", "d_L", "d_F")
 
 

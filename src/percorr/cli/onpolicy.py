@@ -54,7 +54,7 @@ def onpolicy(
         fail(str(exc))
     run_acc_rounds(load_dataset(data), development_grid(), cfg, out, log=typer.echo)
     payload = json.loads((out / "rounds.json").read_text(encoding="utf-8"))
-    table = rounds_table(payload["rounds"])
+    table = rounds_table(payload)
     (out / "rounds.md").write_text(table, encoding="utf-8")
     typer.echo(table)
     typer.echo(f"wrote {out / 'rounds.json'} and {out / 'rounds.md'}")

@@ -14,12 +14,16 @@ percorr's world:
    running scene gives a pair ``(y, x, e)`` in D's schema, with h's own observation (never
    the corrected one) as ``y`` and the scene as its episode; the contract of round ``r - 1`` is
    measured on them before they enter the fit, then refitted on D and all pairs so far;
-3. the last contract drives once more, on seeds of its own, and is measured there.
+3. the last contract drives once more, on seeds of its own, and is measured there;
+4. (``compare_first``) the contract of round 0 drives on those same seeds too, so that the
+   first and the last contract are compared on the same scenes: closed-loop coverage of each,
+   and McNemar's exact test of their safe scenes.
 
 Each round's record holds the closed-loop coverage (Clopper-Pearson and a cluster bootstrap over
 the scenes), the held-out coverage the fit reported beside it, and the loop's safety on the
-development grid (safe scenes of the round's batch). Seeds: round ``r`` runs the scenes with
-``seed_base + 100 * r + k`` for ``k < seeds``, so no two rounds share a scene's random streams.
+development grid (scenes that finished without a violation). Seeds: round ``r`` runs the scenes
+with ``seed_base + 100 * r + k`` for ``k < seeds``, so no two rounds share a scene's random
+streams.
 """
 
 from __future__ import annotations
@@ -34,13 +38,14 @@ import numpy as np
 
 from percorr.contracts.dataset import PairDataset
 from percorr.contracts.fitting import ContractSplit, FittedContract, fit_on_split, split_dataset
-from percorr.contracts.io import save_contract
-from percorr.contracts.onpolicy import RoundRecord, on_policy_rounds
+from percorr.contracts.io import load_contract, save_contract
+from percorr.contracts.onpolicy import RoundRecord, closed_loop_coverage, on_policy_rounds
 from percorr.contracts.sets import Contract
 from percorr.errors import ConfigError
 from percorr.experiment.collect import E_COLUMNS, track_ids
 from percorr.experiment.evaluate import ScenarioResult, evaluate
 from percorr.experiment.loops import CORRECTORS, make_corrected_loop
+from percorr.experiment.over_seeds import good, paired
 from percorr.experiment.runner import EpisodeLog
 from percorr.sim.scenario import Scenario
 from percorr.sim.weather import resolve_weather
@@ -67,6 +72,7 @@ class AccRoundsConfig:
     column_scale: str = "per_column"
     split_seed: int = 0
     confidence_level: float = 0.9
+    compare_first: bool = True  # also run the round-0 contract on the last round's seeds
 
     def __post_init__(self) -> None:
         if self.rounds < 0:
@@ -166,6 +172,7 @@ def run_acc_rounds(
     y_names = ("y_theta", "y_d_L", "y_d_F")
     initial = data.select_y(y_names)
     safety: list[dict[str, Any]] = []
+    runs: list[list[ScenarioResult]] = []
 
     def fit(ds: PairDataset, r: int) -> FittedContract:
         fitted = _fit(ds, cfg)
@@ -173,54 +180,88 @@ def run_acc_rounds(
         say(f"round {r}: fitted on {len(ds)} pairs, held-out {fitted.heldout.coverage:.3f}")
         return fitted
 
-    def deploy(contract: Contract, r: int) -> PairDataset:
+    def drive(contract: Contract, r: int, name: str) -> PairDataset:
         seeds = round_seeds(cfg, r)
         loop = make_corrected_loop(cfg.corrector, contract, monitor=cfg.monitor)
-        loop.observer.name = f"onpolicy-{r}"
+        loop.observer.name = name
         rows, run_log = evaluate(scenarios, loop.observer, loop.make_controller, seeds=seeds)
         batch = [sc for _ in seeds for sc in scenarios]
-        safety.append(_safety(r, rows))
-        say(f"round {r}: safe in {safety[-1]['safe']} of {len(rows)} scenes")
+        runs.append(rows)
+        safety.append(_safety(rows))
+        say(f"{name}: safe in {safety[-1]['safe']} of {len(rows)} scenes")
         return deployed_pairs(batch, run_log, initial, cfg.log_every)
 
-    contract, records = on_policy_rounds(initial, fit, deploy, cfg.rounds, log=say)
-    payload = {
+    contract, records = on_policy_rounds(
+        initial, fit, lambda c, r: drive(c, r, f"round {r}"), cfg.rounds, log=say
+    )
+    payload: dict[str, Any] = {
         "config": asdict(cfg),
         "scenarios": [sc.name for sc in scenarios],
         "rounds": [{**rec.as_dict(), **s} for rec, s in zip(records, safety, strict=True)],
     }
+    if cfg.compare_first and cfg.rounds >= 1:
+        first = load_contract(out / "round_0.pt")
+        last_rows = runs[-1]
+        pairs = drive(first, cfg.rounds + 1, "round 0's contract on the last round's seeds")
+        cov = closed_loop_coverage(first, pairs)
+        test = paired(last_rows, runs[-1])
+        payload["first_on_last_seeds"] = {
+            "closed_loop": cov.as_dict(),
+            **safety[-1],
+            "last_vs_first": test,
+        }
+        say(
+            f"on the same scenes: the last contract safe in {safety[-2]['safe']}, round 0's in "
+            f"{safety[-1]['safe']} (only the last {test['a_only']}, only round 0's "
+            f"{test['b_only']}, p = {test['p_value']:.3g}); round 0's coverage {cov.text()}"
+        )
     (out / "rounds.json").write_text(json.dumps(payload, indent=2), encoding="utf-8")
-    return contract, records, safety
+    return contract, records, safety[: len(records)]
 
 
-def _safety(r: int, rows: Sequence[ScenarioResult]) -> dict[str, Any]:
+def _safety(rows: Sequence[ScenarioResult]) -> dict[str, Any]:
+    """Counts of a deployment; ``safe``: finished without a violation (Table I's tick)."""
+    ok = [good(x) for x in rows]
     return {
         "seeds": sorted({int(x.seed) for x in rows}),
         "scenes": len(rows),
-        "safe": int(sum(x.safe for x in rows)),
+        "safe": int(sum(ok)),
+        "safe_by_scene": ok,
         "collisions": int(sum(x.violation == "collision" for x in rows)),
         "lane_departures": int(sum(x.violation == "lane_departure" for x in rows)),
     }
 
 
-def rounds_table(rounds: Sequence[dict[str, Any]]) -> str:
-    """A Markdown table of the records of ``rounds.json``."""
+def rounds_table(payload: dict[str, Any]) -> str:
+    """Markdown for ``rounds.json``: a row per deployment, and the round-0 contract on the
+    last round's scenes when it was run."""
     lines = [
         "| round | contract | held-out coverage | closed-loop coverage [Clopper-Pearson] | "
         "cluster bootstrap (scenes) | theta / d_L / d_F | pairs | safe scenes |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for rec in rounds:
+    rows = [(f"round {r['round'] - 1}", r["round"], r) for r in payload["rounds"]]
+    first = payload.get("first_on_last_seeds")
+    if first is not None:
+        rows.append(("round 0", payload["rounds"][-1]["round"], first))
+    for name, r, rec in rows:
         cl = rec["closed_loop"]
         held = rec.get("heldout") or {}
         boot = cl.get("ci95_cluster_bootstrap")
         per = cl["per_column"]
         lines.append(
-            f"| {rec['round']} | round {rec['round'] - 1} | "
-            f"{held.get('coverage', float('nan')):.3f} | {cl['coverage']:.3f} "
+            f"| {r} | {name} | {held.get('coverage', float('nan')):.3f} | {cl['coverage']:.3f} "
             f"[{cl['ci95'][0]:.3f}, {cl['ci95'][1]:.3f}] | "
             + (f"[{boot[0]:.3f}, {boot[1]:.3f}]" if boot else "-")
             + f" | {per['theta']:.3f} / {per['d_L']:.3f} / {per['d_F']:.3f} | {cl['n']} | "
             f"{rec['safe']} of {rec['scenes']} |"
         )
+    if first is not None:
+        t = first["last_vs_first"]
+        lines += [
+            "",
+            f"On the last round's {t['pairs']} scenes: safe only with the last contract "
+            f"{t['a_only']}, only with round 0's {t['b_only']} (McNemar exact p = "
+            f"{t['p_value']:.3g}).",
+        ]
     return "\n".join(lines) + "\n"
