@@ -129,7 +129,7 @@ def test_rounds_in_the_world_measure_each_contract_on_its_own_loop(tmp_path: Pat
     assert 0 < first["closed_loop"]["n"] <= 8
     table = rounds_table(payload)
     assert "| 2 | round 1 |" in table and "| 2 | round 0 |" in table
-    assert "McNemar" in table
+    assert "McNemar" in table and "nan" not in table
     assert tuple(contract.x_names) == ("theta", "d_L", "d_F")
 
 

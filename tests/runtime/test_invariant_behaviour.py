@@ -311,6 +311,34 @@ def test_trilinear_interpolation_is_exact() -> None:
     assert on_grid.all() and inside.all()
 
 
+def test_two_axis_interpolation_is_the_stencils_to_the_bit() -> None:
+    """The two-axis path of ``interpolate_grid`` (no stencil arrays) gives the general
+    stencil's values and on-grid flags bit for bit, on and off the shipped R's grids, at its
+    nodes and edges, with NaN and infinite coordinates (fails on any change of index
+    arithmetic, weight product or summation order)."""
+    from percorr.runtime.invariant import load_invariant_set
+
+    r = load_invariant_set()
+    rng = np.random.default_rng(3)
+    for table, axes in (
+        (r.lateral_value, (r.d_axis, r.theta_axis)),
+        (r.required_gap_table, (r.v_e_axis, r.v_f_axis)),
+    ):
+        lo = np.array([a[0] for a in axes])
+        span = np.array([a[-1] for a in axes]) - lo
+        pts = lo + rng.uniform(-0.2, 1.2, (20_000, 2)) * span
+        pts[:500, 0] = axes[0][rng.integers(0, len(axes[0]), 500)]  # nodes, both ends included
+        pts[500:1000, 1] = axes[1][rng.integers(0, len(axes[1]), 500)]
+        pts[::97, 0], pts[::101, 1], pts[::103, 0] = np.nan, INF, -INF
+        safe = np.where(np.isfinite(pts), pts, 0.0)
+        idx, wgt, inside = multilinear_stencil(safe, axes)
+        expect = np.sum(table.ravel()[idx] * wgt, axis=1)
+        values, on_grid = interpolate_grid(table, axes, pts)
+        np.testing.assert_array_equal(values.view(np.int64), expect.view(np.int64))
+        np.testing.assert_array_equal(on_grid, inside & np.isfinite(pts).all(axis=1))
+        assert 0 < on_grid.sum() < len(pts)
+
+
 # ------------------------------------------------------------------------------ the box
 BAD_BOXES = [
     ([0.0, 0.0], [1.0, 1.0, 1.0], r"box bounds must be 1-D and of equal length, got (2,), (3,)"),

@@ -4,7 +4,9 @@ Everything here runs on one thread, torch's and BLAS's (:func:`one_thread`).
 ``correction_latency_b54_p99_ms`` (and ``_p50``): one correction of 54 observations with the
 paper's ``C_J`` (``predict_set`` of the shipped default contract, ``C_J``, ``h*``);
 ``correction_latency_b54_p99_ms_<choice>`` the same for ``value``, ``channelwise`` and
-``robust`` (for ``robust``: the set, the controller on every candidate and the one-step checks).
+``robust`` (for ``robust``: the set, the controller on every candidate and the one-step checks);
+``correction_latency_b54_p99_ms_confidence`` (and ``_p50``) the paper's ``C_J`` with the shipped
+``confidence`` contract instead.
 ``closed_loop_steps_per_s_b54_corrected_paper``: scene-steps per second of world + renderer + h
 + correction + C1-C3 with the paper's corrector (the ``perception`` group's
 ``closed_loop_steps_per_s_b54_corrected`` is the same loop timed beside h alone),
@@ -122,6 +124,30 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
     return out
 
 
+def paper_latency(contract: Contract, quick: bool) -> dict[str, float]:
+    """p50 and p99 [ms] of the paper's ``C_J`` on the 54 grid scenes' first frames with
+    ``contract`` (the first two figures of :func:`measure`, alone)."""
+    scenarios = scenario_grid()
+    world = World(scenarios)
+    world.reset(0)
+    h = LearnedObserver(load_perception(camera=world.camera))
+    h.reset(world.batch)
+    y, _ = h.observe(world, False)
+    y_in = _contract_input(contract, y, h)
+    ctx = np.zeros((world.batch, STATE_DIM))
+    ctx[:, V_E], ctx[:, V_F] = world.ego_speed, world.ego_speed
+    with one_thread():
+        paper = RuntimeCorrector(contract, load_invariant_set())
+        p50, p99 = _percentiles(lambda: paper.correct(y_in, ctx), 50 if quick else 1000)
+    return {"p50": round(p50, 3), "p99": round(p99, 3)}
+
+
 def run(quick: bool) -> dict[str, float]:
-    """``measure`` with the shipped default contract."""
-    return measure(cast(Contract, load_default_contract("default")), quick)
+    """``measure`` with the shipped default contract, and the paper corrector's latency with
+    the shipped ``confidence`` contract beside it (``correction_latency_b54_p50_ms_confidence``,
+    ``..._p99_ms_confidence``: CQR on y and h's confidence columns)."""
+    out = measure(cast(Contract, load_default_contract("default")), quick)
+    conf = paper_latency(cast(Contract, load_default_contract("confidence")), quick)
+    out["correction_latency_b54_p50_ms_confidence"] = conf["p50"]
+    out["correction_latency_b54_p99_ms_confidence"] = conf["p99"]
+    return out

@@ -243,7 +243,8 @@ def rounds_table(payload: dict[str, Any]) -> str:
     rows = [(f"round {r['round'] - 1}", r["round"], r) for r in payload["rounds"]]
     first = payload.get("first_on_last_seeds")
     if first is not None:
-        rows.append(("round 0", payload["rounds"][-1]["round"], first))
+        held0 = payload["rounds"][0].get("heldout")  # the round-0 fit's, as in the first row
+        rows.append(("round 0", payload["rounds"][-1]["round"], {**first, "heldout": held0}))
     for name, r, rec in rows:
         cl = rec["closed_loop"]
         held = rec.get("heldout") or {}

@@ -98,10 +98,39 @@ def interpolate_grid(
     table: FloatArray, axes: Sequence[FloatArray], points: FloatArray
 ) -> tuple[FloatArray, BoolArray]:
     """Multilinear value of ``table`` at ``points (M, k)`` and whether each point is on the grid."""
-    safe = np.where(np.isfinite(points), points, 0.0)
+    finite = np.isfinite(points)
+    safe = np.where(finite, points, 0.0)
+    if len(axes) == 2:
+        values, inside = _bilinear(table, axes, safe)
+        return values, inside & finite.all(axis=1)
     idx, wgt, inside = multilinear_stencil(safe, axes)
     values = np.sum(table.ravel()[idx] * wgt, axis=1)
-    return values, inside & np.all(np.isfinite(points), axis=1)
+    return values, inside & finite.all(axis=1)
+
+
+def _bilinear(
+    table: FloatArray, axes: Sequence[FloatArray], points: FloatArray
+) -> tuple[FloatArray, BoolArray]:
+    """:func:`interpolate_grid` for two axes and finite points, without the ``(M, 4)`` stencil
+    arrays: the same index arithmetic and the same products, summed in the same corner order, so
+    the values are :func:`multilinear_stencil`'s to the bit (tested)."""
+    a0, a1 = axes
+    r0 = (points[:, 0] - a0[0]) / ((a0[-1] - a0[0]) / (len(a0) - 1))
+    r1 = (points[:, 1] - a1[0]) / ((a1[-1] - a1[0]) / (len(a1) - 1))
+    inside = (r0 >= -1e-9) & (r0 <= len(a0) - 1 + 1e-9) & (r1 >= -1e-9) & (r1 <= len(a1) - 1 + 1e-9)
+    i0 = np.clip(np.floor(r0), 0, len(a0) - 2).astype(np.int64)
+    i1 = np.clip(np.floor(r1), 0, len(a1) - 2).astype(np.int64)
+    f0 = np.clip(r0 - i0, 0.0, 1.0)
+    f1 = np.clip(r1 - i1, 0.0, 1.0)
+    g0, g1 = 1.0 - f0, 1.0 - f1
+    flat = table.ravel()
+    k = i0 * len(a1) + i1  # corner (0, 0); (1, 0) is k + len(a1), (0, 1) is k + 1
+    n1 = len(a1)
+    values = flat[k] * (g0 * g1)
+    values += flat[k + n1] * (f0 * g1)
+    values += flat[k + 1] * (g0 * f1)
+    values += flat[k + n1 + 1] * (f0 * f1)
+    return values, inside
 
 
 def _uniform_axis(a: FloatArray, name: str) -> FloatArray:
