@@ -336,6 +336,24 @@ def test_counts_flags_and_observation_of_a_correction(choice: str) -> None:
     np.testing.assert_array_equal(called, expected.y_hat)
 
 
+@pytest.mark.parametrize("choice", ["value", "channelwise"])
+def test_a_flagged_row_below_r_long_still_chooses_a_state_of_its_set(choice: str) -> None:
+    """Row 0 of :func:`_three_boxes` (``d_F`` 2-6 m, R_long needs 7.5 m) has no candidate
+    inside R_long and is flagged; its ``x_hat`` must still lie in the set's box, so the
+    controller is never told of a gap larger than any the set allows. Fails if the lattice's
+    gap is taken from above the box (``(7.5 + 6) / 2 = 6.75 m``) or the clip to the box's top
+    is dropped; rows with a part inside R_long keep the centre of that part."""
+    lo, hi = _three_boxes()
+    vc = ValueCorrector(_Contract(), R, choice, grid=3)  # type: ignore[arg-type]
+    cand, _ = vc.candidate_states(_set(lo, hi), _context(3))
+    np.testing.assert_array_equal(cand[0, 2:11, D_F], np.full(9, 6.0))
+    np.testing.assert_array_equal(cand[2, 2:11, D_F], np.full(9, 35.0))
+    out = vc.correct_set(_set(lo, hi), lo, _context(3))
+    assert out.fallback[0]
+    x = out.x_hat[:, COLS]
+    assert np.all((x >= lo) & (x <= hi)), x
+
+
 def test_argmax_inside_falls_back_to_the_riskiest_valid_candidate() -> None:
     """Three rows of four candidates: a row with candidates inside takes its riskiest inside
     one (not the riskier one outside); a row with none inside takes its riskiest *valid* one

@@ -190,8 +190,9 @@ class ValueCorrector:
         """``(B, M, 7)`` candidates and ``(B, M)`` validity (inside the set's box).
 
         Order: the N samples, the ``grid**2`` lateral lattice (other columns at the box centre,
-        ``d_F`` at the centre of the box's part inside ``R_long``), then the riskiest gap (the
-        smallest ``d_F`` of the box inside ``R_long``, lateral columns at the box centre).
+        ``d_F`` at the centre of the box's part inside ``R_long``, or the box's largest ``d_F``
+        when none of it is), then the riskiest gap (the smallest ``d_F`` of the box inside
+        ``R_long``, lateral columns at the box centre).
         """
         b, n, _ = pset.samples.shape
         if context is None and not self._needed:
@@ -215,7 +216,10 @@ class ValueCorrector:
         lat[...] = centre[:, None, :]
         lat[:, :, THETA] = np.repeat(th, g, axis=1)
         lat[:, :, D_L] = np.tile(dl, (1, g))
-        lat[:, :, D_F] = 0.5 * (np.maximum(gap_lo, lo[:, D_F]) + hi[:, D_F])[:, None]
+        # a box entirely below R_long has gap_lo above it: its lattice keeps the box's own
+        # largest gap, so that even a flagged row's choice lies in the set
+        lat_gap = np.minimum(0.5 * (np.maximum(gap_lo, lo[:, D_F]) + hi[:, D_F]), hi[:, D_F])
+        lat[:, :, D_F] = lat_gap[:, None]
         # riskiest gap
         cand[:, -1] = centre
         cand[:, -1, D_F] = gap_lo
