@@ -12,6 +12,7 @@ import pytest
 
 from percorr.contracts import SampleSet
 from percorr.contracts.domain import InputDomain
+from percorr.errors import ConfigError
 from percorr.runtime.monitor import (
     ConsistencyMonitor,
     FallbackPolicy,
@@ -79,6 +80,24 @@ def test_reset_then_select_before_the_first_step() -> None:
         out = used.predict_set(np.array([[0.5], [0.5]]))
         assert out.lower.shape == (2, 3)
         _assert_flags(mon, 2)
+        mon.end_step(np.zeros((2, 3)))
+
+
+def test_end_step_without_this_steps_set_is_refused() -> None:
+    """``end_step`` propagates the set that ``filter`` kept this step: without one (a reset to
+    another batch, or a step whose set was never passed through the monitor) it says what to
+    call, instead of a numpy broadcasting error or a silent propagation of last step's sets."""
+    mon = ConsistencyMonitor(MonitorConfig(), ChassisTracker(Chassis()))
+    used = MonitoredContract(_Fixed(), mon)
+    mon.reset(1)
+    mon.begin_step(np.array([10.0]))
+    used.predict_set(np.array([[0.5]]))
+    mon.end_step(np.zeros((1, 3)))
+    with pytest.raises(ConfigError, match=r"^end_step without a set this step: pass"):
+        mon.end_step(np.zeros((1, 3)))  # the same step's set twice
+    mon.reset(2)
+    mon.begin_step(np.array([10.0, 10.0]))
+    with pytest.raises(ConfigError, match=r"^end_step without a set this step"):
         mon.end_step(np.zeros((2, 3)))
 
 

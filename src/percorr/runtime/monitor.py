@@ -138,6 +138,7 @@ class ConsistencyMonitor:
         self.fired_lateral = np.zeros(0, dtype=bool)
         self.fired_gap = np.zeros(0, dtype=bool)
         self.fallback = np.zeros(0, dtype=bool)
+        self._filtered = False  # a set passed through filter since the last end_step
 
     def reset(self, batch: int) -> None:
         self.tracker.state = np.zeros((0, 6))
@@ -158,6 +159,7 @@ class ConsistencyMonitor:
         self.fallback = np.zeros(batch, dtype=bool)
         self.outside = np.zeros(batch, dtype=bool)
         self._inside_steps = np.full(batch, 1 << 30, dtype=np.int64)
+        self._filtered = False
 
     def select(self, rows: IntArray) -> None:
         """Keep the scenes ``rows`` (in that order); the others leave the batch."""
@@ -263,6 +265,7 @@ class ConsistencyMonitor:
             self.fallback = self.fallback | (self._inside_steps < hold_steps)
         self._used_lo, self._used_hi = out_lo, out_hi
         self._new_lo, self._new_hi = lo, hi
+        self._filtered = True
         samples = np.clip(pset.samples, out_lo[:, None, :], out_hi[:, None, :])
         return SampleSet(
             samples, out_lo, out_hi, pset.names, pset.scale, pset.quantile, pset.calibrated
@@ -291,6 +294,12 @@ class ConsistencyMonitor:
     def end_step(self, controls: FloatArray) -> None:
         """Propagate this step's sets (used and new) through the applied controls ``(B, 3)``,
         then advance the chassis."""
+        if not self._filtered:
+            raise ConfigError(
+                "end_step without a set this step: pass the step's set through filter (or "
+                "MonitoredContract.predict_set) between begin_step and end_step"
+            )
+        self._filtered = False
         dx, dy, dpsi = self.tracker.displacement(controls)
         dt, bounds = self.tracker.dt, self.config.bounds
         self._lo, self._hi = propagate_box(self._used_lo, self._used_hi, dx, dy, dpsi, dt, bounds)
