@@ -18,6 +18,7 @@ import pytest
 from scipy.stats import binomtest
 
 from percorr.control import ControllerMemory, make_controller
+from percorr.errors import ConfigError
 from percorr.experiment.grid import scenario_grid
 from percorr.experiment.invariant_set import check_one_step, checks, consistent_start, sample_in_set
 from percorr.experiment.invariant_set.checks import _merge_memory, _report, check_closed_loop
@@ -65,6 +66,24 @@ def test_sample_in_set_defaults_and_a_single_sample() -> None:
     assert np.all((lat_e >= 0.0) & (lat_e <= 0.05)) and lat_e.max() > 0.045
     one = sample_in_set(R, 1, make_rng(3))
     assert one.shape == (1, 7) and R.contains(one).all()
+
+
+def test_sample_in_an_empty_set_says_so() -> None:
+    """An R with no lateral node inside R_lat has an infinite bounding box: sampling it is the
+    checks' ConfigError asking whether it is empty, not numpy's OverflowError."""
+    empty = GridInvariantSet(
+        R.d_axis,
+        R.theta_axis,
+        R.lateral_value + 10.0,  # every node above the level
+        R.lateral_level,
+        R.v_e_axis,
+        R.v_f_axis,
+        R.required_gap_table,
+        R.gap_margin,
+        W,
+    )
+    with pytest.raises(ConfigError, match=r"^could not sample the invariant set: no \(d_L"):
+        sample_in_set(empty, 10, make_rng(0))
 
 
 # ------------------------------------------------------------------------------ check_one_step

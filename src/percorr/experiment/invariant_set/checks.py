@@ -81,6 +81,11 @@ def sample_in_set(
     lo[D_F] = invariant_set.vehicle_length
     hi[D_F] = invariant_set.vehicle_length + gap_max
     cols = list(GridInvariantSet.columns)
+    if not np.all(np.isfinite(lo[cols]) & np.isfinite(hi[cols])):
+        raise ConfigError(
+            "could not sample the invariant set: no (d_L, theta) node is inside R_lat "
+            "(is it empty?)"
+        )
     out: list[FloatArray] = []
     have = 0
     for _ in range(10_000):
