@@ -74,6 +74,13 @@ def _conformance(s: Mapping[str, Any]) -> str:
     return f"{c['coverage']:.3f} [{c['ci_low']:.3f}, {c['ci_high']:.3f}]"
 
 
+def _held_out(s: Mapping[str, Any]) -> str:
+    c = s.get("conformance", {}).get("held_out_D")
+    if not c:
+        return "–"
+    return f"{c['coverage']:.3f} [{c['ci_low']:.3f}, {c['ci_high']:.3f}]"
+
+
 def summary_rows(runs: Mapping[str, Mapping[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """Header and rows comparing the headline numbers of several summaries with the paper's.
 
@@ -99,10 +106,16 @@ def summary_rows(runs: Mapping[str, Mapping[str, Any]]) -> tuple[list[str], list
             lambda s: _fmt(s["mean_time_increase_pct"]),
             _fmt(paper["mean_time_increase_pct"]),
         ),
+        ("coverage on held-out pairs of D [95% CI]", _held_out, "–"),
         (
             "conformance on the test weathers [95% CI]",
             _conformance,
             f"{paper['conformance_test_weathers']:.3f}",
+        ),
+        (
+            "closed-loop coverage (steps of the corrected runs with the true state in the set)",
+            lambda s: _fmt(s["mean_set_coverage_corrected"], 3),
+            "–",
         ),
         (
             "steps with no candidate inside R (fallback)",

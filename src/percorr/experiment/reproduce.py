@@ -313,6 +313,13 @@ def summary_lines(s: dict[str, Any]) -> Iterator[str]:
             f"[{conf['ci_low']:.3f}, {conf['ci_high']:.3f}] (paper "
             f"{p['conformance_test_weathers']:.3f})"
         )
+    held = s.get("conformance", {}).get("held_out_D")
+    loop = s.get("mean_set_coverage_corrected")
+    if held and loop is not None:
+        yield (
+            f"coverage: held-out D {held['coverage']:.3f}; closed loop (steps of the corrected "
+            f"runs with the true state in the set) {loop:.3f}"
+        )
     unrec = s["unrecovered"]
     if unrec:
         yield (
