@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import time
 from dataclasses import dataclass, replace
@@ -164,6 +163,9 @@ def main(argv: list[str] | None = None) -> None:
 def _page(results: dict[str, Any], times: dict[str, float], a: argparse.Namespace) -> str:
     import torch
 
+    from percorr.bench import machine_info
+
+    m = machine_info()
     head = (
         "| D | axis | pairs | drawn weathers / tracks | reach | held-out | dev | gen | "
         + " | ".join(WEATHERS)
@@ -208,8 +210,8 @@ def _page(results: dict[str, Any], times: dict[str, float], a: argparse.Namespac
             "",
             f"- Command: `OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --work <scratch>"
             f" --out {a.out} --epochs {a.epochs}`",
-            f"- Machine: {platform.processor() or platform.machine()}, Python "
-            f"{platform.python_version()}, numpy {np.__version__}, torch {torch.__version__}",
+            f"- Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy "
+            f"{np.__version__}, torch {torch.__version__}; one process",
             f"- Wall times [s]: {t}",
             "",
         ]
