@@ -19,6 +19,7 @@ from percorr.cli import evaluate as _evaluate  # noqa: F401
 from percorr.cli import perception as _perception  # noqa: F401
 from percorr.cli import collect as _collect  # noqa: F401
 from percorr.cli import contracts as _contracts  # noqa: F401
+from percorr.cli import conformance as _conformance  # noqa: F401
 from percorr.cli import onpolicy as _onpolicy  # noqa: F401
 from percorr.cli import environment as _environment  # noqa: F401
 

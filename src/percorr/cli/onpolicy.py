@@ -24,11 +24,12 @@ def onpolicy(
     epochs: int = typer.Option(0, help="Training epochs (0: the preset's)."),
     column_scale: str = typer.Option("per-column", help="shared or per-column inflation."),
 ) -> None:
-    """Deploy, measure, refit: the corrected loop drives the development grid (contract
-    weathers x T1-T3 x C1-C3, never W1-W6) with the last round's contract; its coverage is
-    measured on the pairs that loop visits, which then join D for the next fit. Writes
-    OUT/round_<r>.pt, OUT/rounds.json and OUT/rounds.md (held-out beside closed-loop coverage,
-    and the loop's safety, per round)."""
+    """Refit a contract on the pairs its own loop visits.
+
+    The corrected loop drives the development grid (contract weathers x T1-T3 x C1-C3, never
+    W1-W6) with the last round's contract; its coverage is measured on the pairs that loop
+    visits, which then join D for the next fit. Writes OUT/round_<r>.pt, OUT/rounds.json and
+    OUT/rounds.md (held-out beside closed-loop coverage, and the loop's safety, per round)."""
     from percorr.contracts import load_dataset
     from percorr.errors import ConfigError
     from percorr.experiment.corrector_runs import development_grid

@@ -6,6 +6,9 @@ numpy scalars and arrays become numbers and lists, tuples lists, dictionary keys
 :func:`to_jsonable` does the conversion, :func:`dumps_json` the writing (it refuses anything
 that would not be strict JSON), :func:`write_json` writes a file atomically.
 
+Hashes. :func:`file_sha256` is the one file hash the project records (contract cards, the
+environment estimator's info, the results' hashes).
+
 Atomic writes. :func:`write_text_atomic` writes through a temporary file in the same folder,
 flushed to disk, then renamed over the target, so that a reader, or a run resumed after a
 crash, sees either the old file or the whole new one.
@@ -13,6 +16,7 @@ crash, sees either the old file or the whole new one.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -23,7 +27,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["dumps_json", "float_from_json", "to_jsonable", "write_json", "write_text_atomic"]
+__all__ = [
+    "dumps_json",
+    "file_sha256",
+    "float_from_json",
+    "to_jsonable",
+    "write_json",
+    "write_text_atomic",
+]
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -77,3 +88,12 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

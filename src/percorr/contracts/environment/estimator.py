@@ -3,7 +3,6 @@ intervals calibrated by leaving one environment out, its file format and the shi
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Mapping
@@ -26,7 +25,7 @@ from percorr.contracts.environment.features import (
 from percorr.contracts.environment.region import EnvironmentRegion
 from percorr.errors import ConfigError, NotFittedError
 from percorr.types import FloatArray, IntArray
-from percorr.util.files import write_json
+from percorr.util.files import file_sha256, write_json
 
 __all__ = [
     "EnvironmentConfig",
@@ -314,12 +313,3 @@ def shipped_environment_path() -> Path:
 def load_environment_estimator(path: str | Path | None = None) -> EnvironmentEstimator:
     """The shipped estimator (``path=None``) or one saved with :meth:`EnvironmentEstimator.save`."""
     return EnvironmentEstimator.load(shipped_environment_path() if path is None else path)
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a file (recorded in the estimator's info)."""
-    h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
