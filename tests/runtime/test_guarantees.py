@@ -461,7 +461,7 @@ def test_robust_decide_prefers_nominal_then_worst_gap_pedals_and_the_nearest_fea
     k, b = corr.n_candidates, 3
     # the premises of the three scenes, by the corrector's own one-step checks
     pedals = np.stack([u[4, :, :2], u[5, :, :2], np.tile([0.0, 1.0], (b, 1))], axis=1)
-    ped_ok = corr._gap_feasible(pedals, u[4, :, STEER], cands.worst_gap, v_e, v_f, 0.05)
+    ped_ok = corr._gap_feasible(pedals, u[4, :, STEER], cands.worst_gap, v_f, 0.05)
     np.testing.assert_array_equal(ped_ok[:2], [[False, True, True], [True, True, True]])
     np.testing.assert_array_equal(cands.gap_ok, [True, True, False])
     steers = np.concatenate([u[:4, :, STEER].T, u[4, :, STEER, None]], axis=1)

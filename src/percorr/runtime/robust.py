@@ -289,10 +289,10 @@ class RobustCorrector:
             observations: ``(K, B, 3)`` the observations the controller actually saw (the
                 candidates, or a fallback policy's version of them).
             controls: ``(K, B, 3)`` the controller's command on each of them.
-            v_e: ``(B,)`` [m/s] as given to :meth:`candidates`.
+            v_e: ``(B,)`` [m/s] as given to :meth:`candidates`; not read here: each candidate
+                step is replayed from the tracker's state, which holds the ego's speed.
             v_f: ``(B,)`` [m/s] as given to :meth:`candidates`.
         """
-        v_e = np.asarray(v_e, dtype=np.float64)
         v_f = np.asarray(v_f, dtype=np.float64)
         g = self.config.lattice
         k = self.n_candidates
@@ -308,7 +308,7 @@ class RobustCorrector:
         nominal = u_all[g * g]
         # longitudinal: nominal pedals, the controller's on the worst gap, full brake
         pedals = np.stack([nominal[:, :2], u_all[k - 1, :, :2], np.tile([0.0, 1.0], (b, 1))], 1)
-        ped_ok = self._gap_feasible(pedals, nominal[:, STEER], worst_gap, v_e, v_f, dt)
+        ped_ok = self._gap_feasible(pedals, nominal[:, STEER], worst_gap, v_f, dt)
         feasible_ped = cands.gap_ok & ped_ok.any(axis=1)
         ped_pick = np.where(feasible_ped, np.argmax(ped_ok, axis=1), 2)
         safe_gap = ~feasible_ped
@@ -347,7 +347,6 @@ class RobustCorrector:
         pedals: FloatArray,
         steer: FloatArray,
         gap: FloatArray,
-        v_e: FloatArray,
         v_f: FloatArray,
         dt: float,
     ) -> BoolArray:
