@@ -211,9 +211,10 @@ def _closed_loop_by_hand(
             for _ in range(round(seconds / DT)):
                 x = xs[-1]
                 u, memory = ctrl.act(perfect_observer(x), np.maximum(x[:, V_E], 0.0), memory, DT)
+                was_running = not world.done[0]
                 world.step(u)
                 xs.append(world.x)
-                live.append(not world.done[0])
+                live.append(was_running)
             trajs.append(np.concatenate(xs))
             lives.append(live)
             outcomes.append(int(world.outcome[0]))
@@ -283,7 +284,7 @@ def test_closed_loop_matches_the_recipe(
     """Fails on any change of the draws (station in [0, 150] m, PID integral in +-I_max, brake
     time in [0, 3] s, rate in [1, lead_brake], target in [0, v_F]), of the lead (cruise speed
     capped at R's top ``v_F``, hold 3 s), of the start (track, integral), of the alive mask
-    (a run stops counting at its end) and of the summary (never-left runs, states inside,
+    (a run counts up to the state its last step reached, the colliding one too) and of the summary (never-left runs, states inside,
     unsafe runs); the permissive sets give runs that collide and runs that leave the set."""
     kw: dict[str, Any] = {"n": 4 if rset is R else 6, "seconds": 3.0, "seed": seed}
     if rset is R:

@@ -199,7 +199,9 @@ def check_closed_loop(
     a random rate in ``[1, lead_brake]`` m/s^2, to a random speed, holds 3 s and resumes. The
     same rows run ``seconds`` under each controller. Reports per controller the share of runs
     that never leave ``R`` and the share of visited states in ``R``; returns the traces
-    ``x_<C> (T+1, n, 7)``.
+    ``x_<C> (T+1, n, 7)`` and ``alive_<C>``, the states each run visited: its start and every
+    state one of its steps reached, the one that ended it (a collision, a lane departure) too,
+    as in :func:`check_scenarios`, so a run that ends outside ``R`` has left it.
     """
     rng = make_rng(seed)
     x0 = sample_in_set(invariant_set, n, rng, gap_max=60.0)
@@ -252,7 +254,7 @@ def check_closed_loop(
             running = ~world.done
             world.step(u)
             xs.append(world.x)
-            alive.append(running & ~world.done)
+            alive.append(running)  # the state a step reaches counts, the final one too
         traj = np.stack(xs)
         live = np.stack(alive)
         inside = invariant_set.contains(traj)
