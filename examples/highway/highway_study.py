@@ -44,12 +44,14 @@ Results: ``<out>/episodes.csv`` (one line per episode and method), ``<out>/round
 ``<out>/summary.json`` and, with ``--markdown``, the results page (summary and page:
 ``highway_report.py``).
 
-Run (the numbers of ``benchmarks/highway.md``: 30 episodes x 5 seeds per method, 10 episodes
-per corrector and round, 34 min on about half of a shared core; the defaults, 100 episodes x 5
-seeds and 20 per corrector and round, take about an hour more)::
+Run (the numbers of ``benchmarks/highway.md``, the defaults: 100 episodes x 5 seeds per method,
+20 episodes per corrector and round, 3 refits; 66 min on one core of the 2-core machine)::
 
     OMP_NUM_THREADS=1 python examples/highway/highway_study.py --out results/highway \\
-        --episodes 30 --seeds 5 --round-episodes 10 --rounds 3 --markdown benchmarks/highway.md
+        --markdown benchmarks/highway.md
+
+A quicker look (30 episodes x 5 seeds, 10 per corrector and round): add ``--episodes 30
+--round-episodes 10``.
 """
 
 from __future__ import annotations
