@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from typing import cast
 
@@ -34,13 +35,14 @@ from percorr.experiment.runner import run_closed_loop
 from percorr.perception import LearnedObserver, load_perception
 from percorr.perception.learned import CONFIDENCE_COLUMNS
 from percorr.runtime.corrector import Contract, RuntimeCorrector
-from percorr.runtime.invariant import load_invariant_set
+from percorr.runtime.invariant import GridInvariantSet, load_invariant_set
 from percorr.runtime.motion import ChassisTracker
 from percorr.runtime.robust import RobustCorrector
 from percorr.runtime.value import ValueCorrector
+from percorr.sim.scenario import Scenario
 from percorr.sim.vehicle import Chassis
 from percorr.sim.world import World
-from percorr.types import STATE_DIM, V_E, V_F
+from percorr.types import STATE_DIM, V_E, V_F, FloatArray
 from percorr.util.threads import one_thread
 
 
@@ -67,24 +69,55 @@ def _contract_input(contract: Contract, y: np.ndarray, h: LearnedObserver) -> np
     return np.column_stack([cols[n] for n in names])
 
 
-def measure(contract: Contract, quick: bool) -> dict[str, float]:
-    """The group's figures for ``contract`` (see the module docstring)."""
+@dataclass(frozen=True)
+class _FirstFrames:
+    """The 54 grid scenes at their first frame, as h sees them."""
+
+    scenarios: list[Scenario]
+    world: World
+    h: LearnedObserver
+    y: FloatArray  # (54, 3) h's observations
+    y_in: FloatArray  # what the contract reads: y, and h's confidence columns if it reads them
+    ctx: FloatArray  # (54, 7) context: v_E and v_F at the ego's speed, the rest 0
+
+
+def _first_frames(contract: Contract) -> _FirstFrames:
     scenarios = scenario_grid()
     world = World(scenarios)
     world.reset(0)
     h = LearnedObserver(load_perception(camera=world.camera))
     h.reset(world.batch)
     y, _ = h.observe(world, False)
-    y_in = _contract_input(contract, y, h)  # y, and h's confidence columns if it reads them
-    v_e = world.ego_speed
     ctx = np.zeros((world.batch, STATE_DIM))
-    ctx[:, V_E], ctx[:, V_F] = v_e, v_e
+    ctx[:, V_E], ctx[:, V_F] = world.ego_speed, world.ego_speed
+    return _FirstFrames(scenarios, world, h, y, _contract_input(contract, y, h), ctx)
+
+
+def _paper_percentiles(
+    contract: Contract, frames: _FirstFrames, inv: GridInvariantSet, repeats: int
+) -> tuple[float, float]:
+    """p50 and p99 [ms] of the paper's ``C_J`` on ``frames`` (call on one thread)."""
+    paper = RuntimeCorrector(contract, inv)
+    return _percentiles(lambda: paper.correct(frames.y_in, frames.ctx), repeats)
+
+
+def measure(contract: Contract, quick: bool) -> dict[str, float]:
+    """The group's figures for ``contract`` (see the module docstring)."""
+    frames = _first_frames(contract)
+    scenarios, world, h, y, y_in, ctx = (
+        frames.scenarios,
+        frames.world,
+        frames.h,
+        frames.y,
+        frames.y_in,
+        frames.ctx,
+    )
+    v_e = world.ego_speed
     inv = load_invariant_set()
     repeats = 50 if quick else 1000
     out: dict[str, float] = {}
     with one_thread():
-        paper = RuntimeCorrector(contract, inv)
-        p50, p99 = _percentiles(lambda: paper.correct(y_in, ctx), repeats)
+        p50, p99 = _paper_percentiles(contract, frames, inv, repeats)
         out["correction_latency_b54_p50_ms"] = round(p50, 3)
         out["correction_latency_b54_p99_ms"] = round(p99, 3)
         for vc in (ValueCorrector(contract, inv, "value"), ValueCorrector(contract, inv)):
@@ -127,18 +160,9 @@ def measure(contract: Contract, quick: bool) -> dict[str, float]:
 def paper_latency(contract: Contract, quick: bool) -> dict[str, float]:
     """p50 and p99 [ms] of the paper's ``C_J`` on the 54 grid scenes' first frames with
     ``contract`` (the first two figures of :func:`measure`, alone)."""
-    scenarios = scenario_grid()
-    world = World(scenarios)
-    world.reset(0)
-    h = LearnedObserver(load_perception(camera=world.camera))
-    h.reset(world.batch)
-    y, _ = h.observe(world, False)
-    y_in = _contract_input(contract, y, h)
-    ctx = np.zeros((world.batch, STATE_DIM))
-    ctx[:, V_E], ctx[:, V_F] = world.ego_speed, world.ego_speed
+    frames = _first_frames(contract)
     with one_thread():
-        paper = RuntimeCorrector(contract, load_invariant_set())
-        p50, p99 = _percentiles(lambda: paper.correct(y_in, ctx), 50 if quick else 1000)
+        p50, p99 = _paper_percentiles(contract, frames, load_invariant_set(), 50 if quick else 1000)
     return {"p50": round(p50, 3), "p99": round(p99, 3)}
 
 
