@@ -284,8 +284,9 @@ def test_closed_loop_matches_the_recipe(
     """Fails on any change of the draws (station in [0, 150] m, PID integral in +-I_max, brake
     time in [0, 3] s, rate in [1, lead_brake], target in [0, v_F]), of the lead (cruise speed
     capped at R's top ``v_F``, hold 3 s), of the start (track, integral), of the alive mask
-    (a run counts up to the state its last step reached, the colliding one too) and of the summary (never-left runs, states inside,
-    unsafe runs); the permissive sets give runs that collide and runs that leave the set."""
+    (a run counts up to the state its last step reached, the colliding one too) and of the
+    summary (never-left runs, states inside, unsafe runs); the permissive sets give runs that
+    collide and runs that leave the set."""
     kw: dict[str, Any] = {"n": 4 if rset is R else 6, "seconds": 3.0, "seed": seed}
     if rset is R:
         kw.update(seconds=2.0, controllers=("C3",), lead_brake=5.0)
