@@ -93,6 +93,9 @@ def lead_seen(y: FloatArray) -> BoolArray:
     return np.asarray(y[..., Y_D_F] < 0.5 * NO_LEAD_DISTANCE)
 
 
+_H_STAR_COLUMNS: Final = np.array([THETA, D_L, D_F])  # what h* keeps of the state, in order
+
+
 def observation_from_state(x: FloatArray, sensor_range: float = SENSOR_RANGE) -> FloatArray:
     """The perfect observer's projection ``h*(x)``: ``(B, 7) -> (B, 3)``.
 
@@ -100,7 +103,7 @@ def observation_from_state(x: FloatArray, sensor_range: float = SENSOR_RANGE) ->
     ``sensor_range`` (centre to centre) as ``NO_LEAD_DISTANCE``.
     """
     x = np.asarray(x, dtype=np.float64)
-    y = np.stack([x[..., THETA], x[..., D_L], x[..., D_F]], axis=-1)
+    y = x[..., _H_STAR_COLUMNS]  # a new array (advanced indexing copies)
     far = x[..., D_F] > sensor_range
     y[..., Y_D_F] = np.where(far, NO_LEAD_DISTANCE, y[..., Y_D_F])
     return y

@@ -23,6 +23,7 @@ from percorr.runtime.corrector import (
     check_observe,
     check_risk,
     correct,
+    sample_median,
 )
 from percorr.runtime.invariant import BoxInvariantSet
 from percorr.runtime.risk import RiskFunction
@@ -419,3 +420,24 @@ def test_calling_the_corrector_returns_the_corrected_observations() -> None:
     out = corr(y, ctx)
     np.testing.assert_array_equal(out, corr.correct(y, ctx).y_hat)
     np.testing.assert_allclose(out, [[0.0, 0.1, 29.0], [0.0, -0.2, 49.0]])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 100, 101])
+def test_sample_median_is_numpys_median_to_the_bit(n: int) -> None:
+    """The candidates' centre: odd and even sample counts, ties, an infinity, negative zeros
+    (the middle values all -0.0, or -0.0 and another), and NaN (numpy's NaN rule), against
+    ``np.median(samples, axis=1)`` compared bit for bit, sign of zero included."""
+    rng = np.random.default_rng(n)
+    samples = rng.normal(size=(4, n, 3)) * 10.0 ** rng.integers(-3, 4, size=(4, 1, 3))
+    samples[1] = np.round(samples[1])  # ties
+    samples[2, 0, 0] = np.inf
+    samples[3, :, 2] = -0.0  # numpy's median of negative zeros is +0.0
+    samples[0, : (n + 1) // 2, 2] = -0.0
+    cases = [samples]
+    with_nan = samples.copy()
+    with_nan[3, n // 2, 1] = np.nan
+    cases.append(with_nan)
+    for case in cases:
+        got, want = sample_median(case), np.median(case, axis=1)
+        assert got.shape == want.shape == (4, 3)
+        np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))

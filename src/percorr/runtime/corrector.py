@@ -40,6 +40,7 @@ __all__ = [
     "check_observe",
     "check_risk",
     "correct",
+    "sample_median",
 ]
 
 Fallback = Literal["riskiest", "observation"]
@@ -109,6 +110,23 @@ def correct(
         n_inside=inside.sum(axis=1),
         fallback=np.asarray(~any_inside),
     )
+
+
+def sample_median(samples: FloatArray) -> FloatArray:
+    """``(B, N, D) -> (B, D)``: ``np.median(samples, axis=1)`` to the bit, by one partition and
+    without numpy's general machinery (a fifth of the correction of one observation).
+
+    numpy's median is the mean of the middle value(s), a sum that starts from 0.0, so a median
+    of negative zeros is +0.0: the ``+ 0.0`` below does the same; halving is exact either way.
+    ``np.median`` itself when ``N`` is 0 or a sample is NaN."""
+    n = samples.shape[1]
+    if n == 0 or np.isnan(samples).any():
+        return np.asarray(np.median(samples, axis=1))
+    k = n // 2
+    if n % 2:
+        return np.partition(samples, k, axis=1)[:, k] + 0.0
+    part = np.partition(samples, (k - 1, k), axis=1)
+    return 0.5 * (part[:, k - 1] + part[:, k] + 0.0)
 
 
 def check_risk(risk: object, state_names: Sequence[str]) -> None:
@@ -321,14 +339,22 @@ class RuntimeCorrector:
             lo[:, cols] = pset.lower
             hi[:, cols] = pset.upper
             mid = base.copy()
-            mid[:, cols] = np.median(pset.samples, axis=1)
-            cand[:, n] = self.risk.riskiest_point(lo, hi, centre=mid)
-            if self._box is not None:
+            mid[:, cols] = sample_median(pset.samples)
+            if self._box is None:
+                cand[:, n] = self.risk.riskiest_point(lo, hi, centre=mid)
+            else:
                 clo = np.maximum(lo, self._box.lower)
                 chi = np.minimum(hi, self._box.upper)
-                ok = np.all(clo <= chi, axis=1)
-                corner = self.risk.riskiest_point(clo, chi, centre=mid)
-                cand[:, n + 1] = np.where(ok[:, None], corner, cand[:, n])
+                ok = np.asarray((clo <= chi).all(axis=1))
+                # the set's riskiest point and the one of its part inside the box, in one call
+                # (row by row the same values as two calls)
+                both = self.risk.riskiest_point(
+                    np.concatenate([lo, clo]),
+                    np.concatenate([hi, chi]),
+                    centre=np.concatenate([mid, mid]),
+                )
+                cand[:, n] = both[:b]
+                cand[:, n + 1] = np.where(ok[:, None], both[b:], cand[:, n])
         return cand
 
     def choose(self, pset: SampleSet, context: FloatArray | None = None) -> Correction:

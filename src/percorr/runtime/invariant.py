@@ -203,7 +203,7 @@ class BoxInvariantSet:
             raise ConfigError(
                 f"the box R bounds {self.lower.size} state columns, got states of shape {x.shape}"
             )
-        return np.asarray(np.all((x >= self.lower) & (x <= self.upper), axis=-1))
+        return np.asarray(((x >= self.lower) & (x <= self.upper)).all(axis=-1))
 
     def __repr__(self) -> str:
         return f"BoxInvariantSet(lower={self.lower.tolist()}, upper={self.upper.tolist()})"

@@ -188,9 +188,14 @@ class RiskFunction:
         dist = np.minimum(d_lo, d_hi)
         term = np.full(dist.shape, np.inf)
         np.divide(self._w, dist, out=term, where=dist > 0)
-        pick = term.argmax(axis=-1)[..., None]
+        pick = term.argmax(axis=-1)
         sub = out[..., act].copy()
-        np.put_along_axis(sub, pick, np.take_along_axis(end, pick, axis=-1), axis=-1)
+        if sub.ndim == 2:  # (B, A): plain indexing, the same values as the general case below
+            rows = np.arange(sub.shape[0])
+            sub[rows, pick] = end[rows, pick]
+        else:
+            pick = pick[..., None]
+            np.put_along_axis(sub, pick, np.take_along_axis(end, pick, axis=-1), axis=-1)
         out[..., act] = sub
         return out
 

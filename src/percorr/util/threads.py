@@ -35,8 +35,14 @@ def _controller() -> ThreadpoolController:
 
 @contextmanager
 def one_blas_thread() -> Iterator[None]:
-    """Run the block with the BLAS library on one thread; restored afterwards."""
-    with _controller().limit(limits=1, user_api="blas"):
+    """Run the block with the BLAS library on one thread; restored afterwards. When every BLAS
+    pool already has one thread (inside :func:`one_thread`, or with ``OMP_NUM_THREADS=1``) the
+    block runs as it is, without threadpoolctl's limiter (which queries every library)."""
+    ctl = _controller()
+    if all(lib.get_num_threads() == 1 for lib in ctl.lib_controllers if lib.user_api == "blas"):
+        yield
+        return
+    with ctl.limit(limits=1, user_api="blas"):
         yield
 
 

@@ -495,7 +495,7 @@ class PPCEstimator(ABC):
         if yn.shape[0] == 0:
             return self._raw(yn)
         with one_blas_thread():
-            if self._rows_independent:
+            if self._rows_independent or yn.shape[0] == 1:
                 return self._raw(yn)
             parts = [self._raw(yn[i : i + 1]) for i in range(yn.shape[0])]
         return (
