@@ -28,7 +28,6 @@ streams.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -50,6 +49,7 @@ from percorr.experiment.runner import EpisodeLog
 from percorr.sim.scenario import Scenario
 from percorr.sim.weather import resolve_weather
 from percorr.types import STATE_NAMES
+from percorr.util.files import float_from_json, write_json
 
 __all__ = ["AccRoundsConfig", "deployed_pairs", "round_seeds", "rounds_table", "run_acc_rounds"]
 
@@ -215,7 +215,7 @@ def run_acc_rounds(
             f"{safety[-1]['safe']} (only the last {test['a_only']}, only round 0's "
             f"{test['b_only']}, p = {test['p_value']:.3g}); round 0's coverage {cov.text()}"
         )
-    (out / "rounds.json").write_text(json.dumps(payload, indent=2), encoding="utf-8")
+    write_json(out / "rounds.json", payload)
     return contract, records, safety[: len(records)]
 
 
@@ -251,7 +251,7 @@ def rounds_table(payload: dict[str, Any]) -> str:
         boot = cl.get("ci95_cluster_bootstrap")
         per = cl["per_column"]
         lines.append(
-            f"| {r} | {name} | {held.get('coverage', float('nan')):.3f} | {cl['coverage']:.3f} "
+            f"| {r} | {name} | {float_from_json(held.get('coverage')):.3f} | {cl['coverage']:.3f} "
             f"[{cl['ci95'][0]:.3f}, {cl['ci95'][1]:.3f}] | "
             + (f"[{boot[0]:.3f}, {boot[1]:.3f}]" if boot else "-")
             + f" | {per['theta']:.3f} / {per['d_L']:.3f} / {per['d_F']:.3f} | {cl['n']} | "

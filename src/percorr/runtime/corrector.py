@@ -113,8 +113,8 @@ def correct(
 
 
 def sample_median(samples: FloatArray) -> FloatArray:
-    """``(B, N, D) -> (B, D)``: ``np.median(samples, axis=1)`` to the bit, by one partition and
-    without numpy's general machinery (a fifth of the correction of one observation).
+    """``(B, N, D) -> (B, D)``: ``np.median(samples, axis=1)`` to the bit, by one partition
+    (about 5 us for one set of 100 samples, np.median's general path about 24 us).
 
     numpy's median is the mean of the middle value(s), a sum that starts from 0.0, so a median
     of negative zeros is +0.0: the ``+ 0.0`` below does the same; halving is exact either way.

@@ -124,8 +124,8 @@ def _bilinear(
     f1 = np.clip(r1 - i1, 0.0, 1.0)
     g0, g1 = 1.0 - f0, 1.0 - f1
     flat = table.ravel()
-    k = i0 * len(a1) + i1  # corner (0, 0); (1, 0) is k + len(a1), (0, 1) is k + 1
     n1 = len(a1)
+    k = i0 * n1 + i1  # corner (0, 0); (1, 0) is k + n1, (0, 1) is k + 1
     values = flat[k] * (g0 * g1)
     values += flat[k + n1] * (f0 * g1)
     values += flat[k + 1] * (g0 * f1)

@@ -190,12 +190,11 @@ class RiskFunction:
         np.divide(self._w, dist, out=term, where=dist > 0)
         pick = term.argmax(axis=-1)
         sub = out[..., act].copy()
-        if sub.ndim == 2:  # (B, A): plain indexing, the same values as the general case below
-            rows = np.arange(sub.shape[0])
-            sub[rows, pick] = end[rows, pick]
-        else:
-            pick = pick[..., None]
-            np.put_along_axis(sub, pick, np.take_along_axis(end, pick, axis=-1), axis=-1)
+        # move the picked column of each row to its end: rows flattened, plain indexing
+        flat, ends = sub.reshape(-1, sub.shape[-1]), end.reshape(-1, end.shape[-1])
+        rows = np.arange(flat.shape[0])
+        picked = pick.reshape(-1)
+        flat[rows, picked] = ends[rows, picked]  # flat is a view of sub (a fresh copy)
         out[..., act] = sub
         return out
 
