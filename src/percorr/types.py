@@ -60,6 +60,9 @@ Y_THETA: Final = 0
 Y_D_L: Final = 1
 Y_D_F: Final = 2
 OBS_DIM: Final = 3
+# Observation columns named so hold what h computed about its frame (h's confidence, which
+# percorr collect logs beside y), not the observation itself.
+CONFIDENCE_PREFIX: Final = "c_"
 
 # Control column indices.
 THROTTLE: Final = 0

@@ -119,16 +119,19 @@ def test_load_weights_refuses_a_pickle_that_runs_code(evil, name: str) -> None:
     assert not marker.exists()
 
 
-def test_genuine_files_still_load(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", ["default", "bnn"])
+def test_genuine_files_still_load(tmp_path: Path, name: str) -> None:
     """The refusal is of the payload, not of the format: the shipped weights and a saved copy
-    of the shipped contract load."""
+    of a shipped contract load (the default reads y and h's ten confidence columns)."""
     net, _ = load_weights(default_weights_path())
     assert not net.training
-    est = load_default_contract()
+    est = load_default_contract(name)
     save_contract(est, tmp_path / "copy.pt")
     back = load_contract(tmp_path / "copy.pt")
-    y = np.array([[0.0, 0.1, 25.0]])
+    row = {"y_d_L": 0.1, "y_d_F": 25.0, "c_lane_points": 40.0, "c_det_conf": 0.8}
+    y = np.array([[row.get(n, 0.0) for n in est.y_names]])
     np.testing.assert_array_equal(back.predict_set(y).lower, est.predict_set(y).lower)
+    np.testing.assert_array_equal(back.predict_set(y).upper, est.predict_set(y).upper)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,20 +155,23 @@ def fresh_pairs():
     return run
 
 
-def test_shipped_contract_coverage_recomputed_on_fresh_pairs(fresh_pairs) -> None:
-    """The calibrated sets of the shipped contract cover fresh true states about 90 % of the
-    time, as its card says for D's held-out part.
+@pytest.mark.parametrize("name", ["default", "bnn"])
+def test_shipped_contract_coverage_recomputed_on_fresh_pairs(fresh_pairs, name: str) -> None:
+    """The calibrated sets of a shipped contract cover fresh true states at least 90 % of the
+    time, as its card says for its held-out part.
 
     The pairs come from short episodes (as many as the collector plans for them, one per 2 s
-    scene) and are correlated within one, so the interval is the
-    cluster bootstrap over episodes at 99 %: 0.9 must lie in it, and so must the card's held-out
-    coverage, and it must be narrow enough to tell (a contract covering 80 % would fail). The
-    raw sets (quantile 0) cover at least as many states as the calibrated ones, which the
-    contract's negative quantile shrinks.
+    scene) and are correlated within one, so the interval is the cluster bootstrap over
+    episodes at 99 %: the card's held-out coverage must lie in it, and it must be narrow enough
+    to tell (a contract covering 80 % would fail). ``bnn`` is calibrated over pairs, so 0.9
+    must lie in it too (its negative quantile shrinks the raw sets, which cover at least as
+    many states); the default is calibrated over episodes (with probability 0.8 an episode has
+    0.9 of its pairs covered), so its pairs' coverage must reach 0.9 but may exceed it, and
+    its positive quantile widens the raw sets.
     """
-    est = load_default_contract()
-    card = load_contract_card()
-    part = fresh_pairs.dataset.select_state(est.x_names)
+    est = load_default_contract(name)
+    card = load_contract_card(name)
+    part = fresh_pairs.dataset.contract_view(est.y_names).select_state(est.x_names)
     pset = est.predict_set(part.Y)
     rep = conformance(pset, part.X, transform=est.transform)
     raw = conformance(est.predict_set(part.Y, calibrated=False), part.X, transform=est.transform)
@@ -175,6 +181,9 @@ def test_shipped_contract_coverage_recomputed_on_fresh_pairs(fresh_pairs) -> Non
     assert len(np.unique(fresh_pairs.episode)) == len(scenes) >= 40
     lo, hi = cluster_bootstrap(pset.contains(part.X), fresh_pairs.episode, 0.99)
     assert lo <= rep.coverage <= hi and hi - lo < 0.15
-    assert lo <= est.confidence_level == 0.9 <= hi, (rep.coverage, lo, hi)
-    assert lo <= card["heldout"]["coverage"] <= hi
-    assert est.quantile < 0.0 and rep.k <= raw.k
+    assert lo <= card["heldout"]["coverage"] <= hi, (rep.coverage, lo, hi)
+    assert est.confidence_level == 0.9 <= hi, (rep.coverage, lo, hi)
+    if name == "bnn":
+        assert lo <= 0.9 and est.quantile < 0.0 and rep.k <= raw.k
+    else:
+        assert est.quantile > 0.0 and rep.k >= raw.k

@@ -132,7 +132,7 @@ def test_default_run_covers_the_state_space_and_stays_safe(
 ) -> None:
     # The true states do not depend on h (h* drives), so h is left out here to keep this fast.
     _truth_only(monkeypatch)
-    run = collect_run(progress=False)
+    run = collect_run(progress=False, confidence=False)
     cov = run.dataset.info["coverage"]
     assert run.stats["unsafe_episodes"] == 0
     assert run.stats["valid_steps"] == 80 * 250
@@ -148,7 +148,7 @@ def test_default_run_covers_the_state_space_and_stays_safe(
 def test_schema_metadata_and_extra_columns(small: Collection, tmp_path: Path) -> None:
     ds = small.dataset
     assert len(ds) == 60
-    assert ds.y_names == ("y_theta", "y_d_L", "y_d_F")
+    assert ds.y_names == ("y_theta", "y_d_L", "y_d_F", *CONFIDENCE_COLUMNS)  # by default
     assert ds.x_names == STATE_NAMES
     assert ds.e_names == (*WEATHER_FIELDS, "track_id") == E_COLUMNS
     path = write_collection(small, tmp_path / "D.parquet")
@@ -200,7 +200,9 @@ def test_same_seed_same_arrays_and_truth_independent_of_h(
     other = collect_run(60, SMALL_W, ("T3",), seed=4, progress=False, config=SMALL)
     assert not np.array_equal(other.dataset.X, small.dataset.X)
     _truth_only(monkeypatch)
-    truth = collect_run(60, SMALL_W, ("T3",), seed=3, progress=False, config=SMALL)
+    truth = collect_run(
+        60, SMALL_W, ("T3",), seed=3, progress=False, config=SMALL, confidence=False
+    )
     np.testing.assert_array_equal(truth.dataset.X, small.dataset.X)
 
 
@@ -270,7 +272,11 @@ def test_cli_writes_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert not list(tmp_path.glob(".*.tmp"))
     filtered = tmp_path / "Df.parquet"
     code = run_app(["collect", "--out", str(filtered), *args, "--no-progress", "--lane-filter"])
-    assert code == 0 and load_dataset(filtered).y_names == FILTERED_Y_COLUMNS
+    assert code == 0 and load_dataset(filtered).y_names == FILTERED_Y_COLUMNS + CONFIDENCE_COLUMNS
+    plain = tmp_path / "Dy.parquet"
+    code = run_app(["collect", "--out", str(plain), *args, "--no-progress", "--no-confidence"])
+    assert code == 0 and load_dataset(plain).y_names == ("y_theta", "y_d_L", "y_d_F")
+    assert ds.y_names == load_dataset(plain).y_names + CONFIDENCE_COLUMNS
 
 
 def test_cli_draws_scenes_as_files_and_collects_in_them(
@@ -308,25 +314,28 @@ def test_lane_filter_collection_writes_the_filtered_columns_and_the_same_truth(
 ) -> None:
     run = collect_run(60, SMALL_W, ("T3",), seed=3, progress=False, config=SMALL, lane_filter=True)
     ds = run.dataset
-    assert ds.y_names == FILTERED_Y_COLUMNS and ds.Y.shape == (60, len(FILTERED_Y_COLUMNS))
-    assert ds.info["perception"] == "h + lane filter" and small.dataset.info["perception"] == "h"
+    names = FILTERED_Y_COLUMNS + CONFIDENCE_COLUMNS
+    assert ds.y_names == names and ds.Y.shape == (60, len(names))
+    conf = ", with h's confidence columns"
+    assert ds.info["perception"] == "h + lane filter" + conf
+    assert small.dataset.info["perception"] == "h" + conf
     np.testing.assert_array_equal(ds.X, small.dataset.X)  # the truth does not depend on h
     np.testing.assert_array_equal(ds.Y[:, 2], small.dataset.Y[:, 2])  # d_F passes through
-    assert np.all(ds.Y[:, 3:] > 0.0)
+    assert np.all(ds.Y[:, 3 : len(FILTERED_Y_COLUMNS)] > 0.0)
     # filtering helps most where h errs most (dense fog at night)
     fog = run.weather_index == list(SMALL_W).index("CW20")
     raw = np.abs(small.dataset.Y[fog, 1] - ds.X[fog, STATE_NAMES.index("d_L")]).mean()
     filt = np.abs(ds.Y[fog, 1] - ds.X[fog, STATE_NAMES.index("d_L")]).mean()
     assert filt < raw
     path = write_collection(run, tmp_path / "Df.parquet")
-    assert load_dataset(path).y_names == FILTERED_Y_COLUMNS
+    assert load_dataset(path).y_names == names
 
 
 def test_confidence_columns_add_columns_and_change_no_pair() -> None:
     """The confidence columns are extra y columns: the pairs themselves stay bit for bit, so a
     y-only contract measured on a data set with them gives what it gave without."""
-    plain = collect_run(40, ("CW05",), ("T1",), seed=3, progress=False)
-    conf = collect_run(40, ("CW05",), ("T1",), seed=3, progress=False, confidence=True)
+    plain = collect_run(40, ("CW05",), ("T1",), seed=3, progress=False, confidence=False)
+    conf = collect_run(40, ("CW05",), ("T1",), seed=3, progress=False)  # logged by default
     assert conf.dataset.y_names == plain.dataset.y_names + CONFIDENCE_COLUMNS
     assert np.array_equal(conf.dataset.Y[:, :3], plain.dataset.Y)
     assert np.array_equal(conf.dataset.X, plain.dataset.X)

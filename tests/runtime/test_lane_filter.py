@@ -107,6 +107,9 @@ def test_config_and_pipeline_checks() -> None:
         LaneFilterConfig(r_min=(0.0, 1.0))
     assert uses_lane_filter(FILTERED_Y_COLUMNS)
     assert not uses_lane_filter(("y_theta", "y_d_L", "y_d_F"))
+    # h's confidence columns follow either pipeline's columns and do not change the choice
+    assert uses_lane_filter((*FILTERED_Y_COLUMNS, "c_lane_mass", "c_det_conf"))
+    assert not uses_lane_filter(("y_theta", "y_d_L", "y_d_F", "c_lane_mass"))
     with pytest.raises(ConfigError, match="mix"):
         uses_lane_filter(("yf_theta", "y_d_L", "y_d_F"))
 

@@ -47,12 +47,17 @@ class Agent:
         return np.asarray(self.memory.lead_speed, dtype=np.float64)
 
 
-def _wrapped(agent: Agent, monitor: bool = False) -> CorrectionWrapper:
-    corrector = RuntimeCorrector(load_default_contract("default"), load_invariant_set())
+def _wrapped(agent: Agent, monitor: bool = False, contract: str = "default") -> CorrectionWrapper:
+    """The shipped default reads h's confidence after y; ``bnn`` reads y alone."""
+    corrector = RuntimeCorrector(load_default_contract(contract), load_invariant_set())
     mon = ConsistencyMonitor(MonitorConfig(), ChassisTracker(Chassis())) if monitor else None
-    env = PerceptionWrapper(AccEnv(SCENARIO))
+    confidence = contract == "default"
+    env = PerceptionWrapper(AccEnv(SCENARIO), confidence=confidence)
     return CorrectionWrapper(
-        env, CorrectionPipeline(corrector, monitor=mon), AccKnownState(agent.lead_speed)
+        env,
+        CorrectionPipeline(corrector, monitor=mon),
+        AccKnownState(agent.lead_speed),
+        extra_keys=("confidence",) if confidence else (),
     )
 
 
@@ -78,18 +83,20 @@ def test_the_agent_sees_corrected_observations_and_info_says_how() -> None:
             break
 
 
-def test_the_wrapper_corrects_as_percorrs_own_loop_does() -> None:
+@pytest.mark.parametrize("contract", ["default", "bnn"])
+def test_the_wrapper_corrects_as_percorrs_own_loop_does(contract: str) -> None:
     """The same scene through the Gymnasium interface (float32 speeds, one scene) and through
-    the batched closed loop: the same corrected observations, to float32 rounding, over 1 s."""
+    the batched closed loop: the same corrected observations, to float32 rounding, over 1 s
+    (with the default, h's confidence columns reach the contract the same way in both)."""
     agent = Agent()
-    env = _wrapped(agent)
+    env = _wrapped(agent, contract=contract)
     obs, _ = env.reset(seed=3)
     seen = []
     for _ in range(20):
         seen.append(obs["y"].copy())
         obs, *_ = env.step(agent.act(obs))
     episode_seed = int(seeding.np_random(3)[0].integers(0, 2**31 - 1))
-    corrector = RuntimeCorrector(load_default_contract("default"), load_invariant_set())
+    corrector = RuntimeCorrector(load_default_contract(contract), load_invariant_set())
     observer = CorrectedObserver(LearnedObserver(load_perception()), corrector)
     world = World([SCENARIO])
     log = run_closed_loop(world, make_controller("C1"), observer, seed=episode_seed, max_steps=20)
@@ -100,3 +107,12 @@ def test_the_wrapper_needs_a_dictionary_with_the_perception_output() -> None:
     corrector = RuntimeCorrector(load_default_contract("default"), load_invariant_set())
     with pytest.raises(ConfigError, match="'y'"):
         CorrectionWrapper(AccEnv(SCENARIO), CorrectionPipeline(corrector))
+    # the default reads h's confidence after y: without it the wrapper says how to pass it
+    with pytest.raises(ConfigError, match=r"reads 13 columns.*confidence=True"):
+        CorrectionWrapper(PerceptionWrapper(AccEnv(SCENARIO)), CorrectionPipeline(corrector))
+    with pytest.raises(ConfigError, match="observes no"):
+        CorrectionWrapper(
+            PerceptionWrapper(AccEnv(SCENARIO)),
+            CorrectionPipeline(corrector),
+            extra_keys=("confidence",),
+        )

@@ -2,11 +2,11 @@
 
 Everything here runs on one thread, torch's and BLAS's (:func:`one_thread`).
 ``correction_latency_b54_p99_ms`` (and ``_p50``): one correction of 54 observations with the
-paper's ``C_J`` (``predict_set`` of the shipped default contract, ``C_J``, ``h*``);
-``correction_latency_b54_p99_ms_<choice>`` the same for ``value``, ``channelwise`` and
-``robust`` (for ``robust``: the set, the controller on every candidate and the one-step checks);
-``correction_latency_b54_p99_ms_confidence`` (and ``_p50``) the paper's ``C_J`` with the shipped
-``confidence`` contract instead.
+paper's ``C_J`` (``predict_set`` of the shipped default contract on y and h's confidence columns,
+``C_J``, ``h*``); ``correction_latency_b54_p99_ms_<choice>`` the same for ``value``,
+``channelwise`` and ``robust`` (for ``robust``: the set, the controller on every candidate and
+the one-step checks); ``correction_latency_b54_p99_ms_bnn`` (and ``_p50``) the paper's ``C_J``
+with the shipped ``bnn`` contract (y alone, N = 100 samples; the default before) instead.
 ``closed_loop_steps_per_s_b54_corrected_paper``: scene-steps per second of world + renderer + h
 + correction + C1-C3 with the paper's corrector (the ``perception`` group's
 ``closed_loop_steps_per_s_b54_corrected`` is the same loop timed beside h alone),
@@ -168,10 +168,10 @@ def paper_latency(contract: Contract, quick: bool) -> dict[str, float]:
 
 def run(quick: bool) -> dict[str, float]:
     """``measure`` with the shipped default contract, and the paper corrector's latency with
-    the shipped ``confidence`` contract beside it (``correction_latency_b54_p50_ms_confidence``,
-    ``..._p99_ms_confidence``: CQR on y and h's confidence columns)."""
+    the shipped ``bnn`` contract beside it (``correction_latency_b54_p50_ms_bnn``,
+    ``..._p99_ms_bnn``: the BNN over y alone with N = 100)."""
     out = measure(cast(Contract, load_default_contract("default")), quick)
-    conf = paper_latency(cast(Contract, load_default_contract("confidence")), quick)
-    out["correction_latency_b54_p50_ms_confidence"] = conf["p50"]
-    out["correction_latency_b54_p99_ms_confidence"] = conf["p99"]
+    bnn = paper_latency(cast(Contract, load_default_contract("bnn")), quick)
+    out["correction_latency_b54_p50_ms_bnn"] = bnn["p50"]
+    out["correction_latency_b54_p99_ms_bnn"] = bnn["p99"]
     return out

@@ -39,11 +39,12 @@ def collect(
         "yf_theta, yf_d_L, y_d_F, yf_sd_d_L, yf_noise_d_L.",
     ),
     confidence: bool = typer.Option(
-        False,
-        "--confidence",
+        True,
+        "--confidence/--no-confidence",
         help="Also log what h knows about each frame as y columns: c_lane_mass, "
         "c_lane_points, c_lane_both, c_lane_residual, c_det_conf, c_img_brightness, "
-        "c_img_contrast, c_img_edges, c_lead_frames, c_lead_last (for contracts that read them).",
+        "c_img_contrast, c_img_edges, c_lead_frames, c_lead_last (the default contract reads "
+        "them; --no-confidence: y alone, the D of the bnn and paper_bnn contracts).",
     ),
 ) -> None:
     """Collect the data set D of a contract (Parquet).

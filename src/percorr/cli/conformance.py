@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import cast
 
 import typer
 
@@ -14,7 +15,9 @@ from percorr.util.files import file_sha256
 
 @command("conformance", panel=DATA)
 def conformance_cmd(
-    contract: Path = typer.Argument(..., help="Contract file from fit-ppc."),
+    contract: str = typer.Argument(
+        ..., help="Contract file from fit-ppc, or a shipped name (default, bnn, paper_bnn)."
+    ),
     data: Path = typer.Argument(..., help="Held-out data set (Parquet)."),
     raw: bool = typer.Option(False, "--raw", help="Use the uncalibrated hull."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
@@ -26,15 +29,12 @@ def conformance_cmd(
     set widths: for a column whose sets open to the 'no lead' sentinel (the gap), over the sets
     not opened, with the share opened.
     """
-    from percorr.contracts import cluster_bootstrap, conformance, load_contract, load_dataset
+    from percorr.contracts import PPCEstimator, cluster_bootstrap, conformance, load_dataset
+    from percorr.experiment.observers import load_contract_spec
 
-    est = load_contract(contract)
+    est = cast(PPCEstimator, load_contract_spec(contract))
     ds = load_dataset(data)
-    if tuple(ds.y_names) != est.y_names:
-        fail(
-            f"data set y columns {list(ds.y_names)} differ from the contract's {list(est.y_names)}"
-        )
-    ds = ds.select_state(est.x_names)
+    ds = ds.contract_view(est.y_names).select_state(est.x_names)
     calibrated = not raw
     if calibrated and est.quantile is None:
         fail("the contract is not calibrated; pass --raw or refit with --cal-fraction > 0")
@@ -107,7 +107,7 @@ def conformance_report_cmd(
         [], "--data", help="A data set (repeatable; same as the positional arguments)."
     ),
     contract: str = typer.Option(
-        "default", help="A shipped contract (default, paper_bnn) or a contract file."
+        "default", help="A shipped contract (default, bnn, paper_bnn) or a contract file."
     ),
     heldout: Path | None = typer.Option(
         None,

@@ -90,12 +90,16 @@ def fit_ppc(
 ) -> None:
     """Fit and calibrate a preimage perception contract on D.
 
-    Saves the contract (.pt) and, with --card, its JSON card. The shipped default contract is
-    rebuilt from the output of percorr collect (in the repository root) with: percorr fit-ppc
-    D.parquet --method bnn --preset default --state theta,d_L,d_F --split default --split-by
-    rows --seed 0 --confidence-level 0.9 --out src/percorr/data/contracts/default.pt --card
-    src/percorr/data/contracts/default.json (its card records the command without --split-by,
-    which was then the only way).
+    Saves the contract (.pt) and, with --card, its JSON card. It reads every y column of D
+    (h's confidence columns too, which percorr collect logs unless --no-confidence) unless
+    --inputs names some. The shipped default is rebuilt with the command in its card
+    (src/percorr/data/contracts/default.json), from D20k.parquet (its collect command is in
+    benchmarks/selection_rule.md); the bnn contract (the default before) from the output of
+    percorr collect (in the repository root) with: percorr fit-ppc D.parquet --method bnn
+    --preset default --state theta,d_L,d_F --split default --split-by rows --seed 0
+    --confidence-level 0.9 --inputs y_theta,y_d_L,y_d_F --out src/percorr/data/contracts/bnn.pt
+    --card src/percorr/data/contracts/bnn.json (its card records the command of a D without the
+    confidence columns, from before --split-by and --inputs).
     """
     from percorr.contracts import load_dataset, make_estimator, save_contract
     from percorr.contracts.fitting import environment_recorded

@@ -54,7 +54,6 @@ if TYPE_CHECKING:  # the names below, for type checkers and IDEs
     )
     from percorr.contracts.groupwise import GroupCalibration, calibrate_groups
     from percorr.contracts.io import (
-        SHIPPED_CONTRACTS,
         load_contract,
         load_contract_card,
         load_default_contract,
@@ -69,6 +68,7 @@ if TYPE_CHECKING:  # the names below, for type checkers and IDEs
     )
     from percorr.contracts.report import ConformanceRow, conformance_rows
     from percorr.contracts.sets import Contract, SampleSet
+    from percorr.contracts.shipped import SHIPPED_CONTRACTS, shipped_name
     from percorr.contracts.transform import DISTANCE_CAP, ContractTransform
 
 _HOME: dict[str, str] = {
@@ -121,7 +121,6 @@ _HOME: dict[str, str] = {
     ),
     **dict.fromkeys(
         (
-            "SHIPPED_CONTRACTS",
             "load_contract",
             "load_contract_card",
             "load_default_contract",
@@ -130,6 +129,7 @@ _HOME: dict[str, str] = {
         ),
         "io",
     ),
+    **dict.fromkeys(("SHIPPED_CONTRACTS", "shipped_name"), "shipped"),
     **dict.fromkeys(("ConformanceRow", "conformance_rows"), "report"),
     **dict.fromkeys(("Contract", "SampleSet"), "sets"),
     **dict.fromkeys(("DISTANCE_CAP", "ContractTransform"), "transform"),
@@ -194,6 +194,7 @@ __all__ = [
     "per_column_inflation",
     "save_contract",
     "shipped_contract_path",
+    "shipped_name",
     "split_dataset",
 ]
 

@@ -12,9 +12,13 @@ File schema (Parquet, one row per pair):
        "e": ["fog_density", "precipitation", ...],          # environment (may be empty)
        "units": {"y_theta": "rad", "d_F": "m", ...}}        # optional, free text
 
-Other columns (time, ...) are allowed and ignored. Names are free, but state columns named as in
-:data:`percorr.types.STATE_NAMES` let :class:`~percorr.runtime.RuntimeCorrector` place them in
-the state vector without further configuration (another layout is ``state_names=`` there).
+``y`` may also list h's confidence about its frame (columns ``c_*``, which ``percorr collect``
+logs by default): a contract reads the columns it was fitted on
+(:meth:`PairDataset.contract_view`), one over the observation alone drops them
+(:meth:`PairDataset.observation_only`). Other columns (time, ...) are allowed and ignored. Names
+are free, but state columns named as in :data:`percorr.types.STATE_NAMES` let
+:class:`~percorr.runtime.RuntimeCorrector` place them in the state vector without further
+configuration (another layout is ``state_names=`` there).
 
 **Groups** (episodes): pairs logged along one episode are correlated, so a split that puts pairs
 of one episode in training and in test alike measures an optimistic held-out coverage. The
@@ -50,7 +54,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from percorr.errors import ConfigError
-from percorr.types import FloatArray, IntArray
+from percorr.types import CONFIDENCE_PREFIX, FloatArray, IntArray
 
 __all__ = [
     "DATASET_INFO_KEY",
@@ -210,6 +214,33 @@ class PairDataset:
             raise ConfigError(f"no y columns {missing or list(names)} among {list(self.y_names)}")
         idx = [self.y_names.index(n) for n in names]
         return dataclasses.replace(self, Y=self.Y[:, idx], y_names=tuple(names))
+
+    def observation_only(self) -> PairDataset:
+        """The same pairs without h's confidence columns (``c_*``, which ``percorr collect``
+        logs beside h's observation): the inputs of a contract over ``y`` alone."""
+        names = [n for n in self.y_names if not n.startswith(CONFIDENCE_PREFIX)]
+        return self if len(names) == len(self.y_names) else self.select_y(names)
+
+    def contract_view(self, y_names: Sequence[str], what: str = "the data set") -> PairDataset:
+        """The same pairs with the y columns a contract reads, ``y_names``, in its order (a data
+        set may log more, e.g. h's confidence columns that only some contracts read).
+
+        Raises:
+            ConfigError: a column is missing; the message names it (and, for h's confidence
+                columns, how ``percorr collect`` logs them).
+        """
+        missing = [n for n in y_names if n not in self.y_names]
+        if missing:
+            hint = (
+                "; percorr collect logs h's confidence columns unless --no-confidence"
+                if any(n.startswith(CONFIDENCE_PREFIX) for n in missing)
+                else ""
+            )
+            raise ConfigError(
+                f"{what} lacks the contract's y columns {missing} (it has "
+                f"{list(self.y_names)}){hint}"
+            )
+        return self if tuple(self.y_names) == tuple(y_names) else self.select_y(y_names)
 
     def select_state(self, names: Sequence[str]) -> PairDataset:
         """Keep only the state columns ``names`` (the dimensions a contract covers)."""

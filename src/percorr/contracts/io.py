@@ -36,13 +36,13 @@ import numpy as np
 import torch
 
 from percorr.contracts.estimators import ESTIMATORS, PPCEstimator
+from percorr.contracts.shipped import shipped_name
 from percorr.contracts.transform import ContractTransform
 from percorr.errors import ConfigError, PercorrError
 
 __all__ = [
     "CONTRACT_FORMAT",
     "CONTRACT_SCHEMA_VERSION",
-    "SHIPPED_CONTRACTS",
     "load_contract",
     "load_contract_card",
     "load_default_contract",
@@ -53,9 +53,6 @@ __all__ = [
 CONTRACT_FORMAT = "percorr.ppc"
 CONTRACT_SCHEMA_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
-# shipped in percorr/data/contracts/: the default and the paper-preset BNN fitted on D, and the
-# CQR that reads h's confidence columns, calibrated over episodes (fitted on 20,000 pairs)
-SHIPPED_CONTRACTS = ("default", "paper_bnn", "confidence")
 _SHIPPED_DIR = "data/contracts"
 _CARD_KEYS = ("method", "preset", "data_sha256", "split", "seed", "confidence_level", "heldout")
 _META_KEYS = ("config", "y_names", "x_names", "e_names", "quantile", "confidence_level")
@@ -184,13 +181,10 @@ def load_contract(path: str | Path) -> PPCEstimator:
 
 
 def shipped_contract_path(name: str = "default") -> Path:
-    """Path of a contract shipped with the package (``name.pt``; the card is ``name.json``)."""
-    if name not in SHIPPED_CONTRACTS:
-        raise ConfigError(
-            f"unknown shipped contract {name!r}; known: {', '.join(SHIPPED_CONTRACTS)} "
-            "(or pass the path of a contract file)"
-        )
-    return Path(str(resources.files("percorr").joinpath(f"{_SHIPPED_DIR}/{name}.pt")))
+    """Path of a contract shipped with the package (``<file>.pt`` for the name ``name`` is
+    known by, :func:`~percorr.contracts.shipped.shipped_name`; the card is ``<file>.json``)."""
+    stem = shipped_name(name)
+    return Path(str(resources.files("percorr").joinpath(f"{_SHIPPED_DIR}/{stem}.pt")))
 
 
 def load_contract_card(name: str = "default") -> dict[str, Any]:
@@ -216,7 +210,9 @@ def load_contract_card(name: str = "default") -> dict[str, Any]:
 
 
 def load_default_contract(name: str = "default") -> PPCEstimator:
-    """A contract fitted on D and shipped with the package: ``default`` or ``paper_bnn``.
+    """A contract shipped with the package: ``default`` (also ``confidence``: the CQR that reads
+    ``y`` and h's ten confidence columns), ``bnn`` (the BNN over ``y`` alone, the default before
+    2026-12-22) or ``paper_bnn`` (the paper's BNN recipe).
 
     Read with :func:`load_contract` (``weights_only=True`` and the schema check); its card
     (:func:`load_contract_card`) must name the same method and confidence level.

@@ -107,14 +107,8 @@ def conformance_rows(
     level = getattr(contract, "confidence_level", None)
     rows: list[ConformanceRow] = []
     for name, ds in datasets.items():
-        if y_names is not None and tuple(ds.y_names) != tuple(y_names):
-            missing = [n for n in y_names if n not in ds.y_names]
-            if missing:
-                raise ConfigError(
-                    f"data set {name!r} lacks the contract's y columns {missing} (it has "
-                    f"{list(ds.y_names)})"
-                )
-            ds = ds.select_y(y_names)  # a data set may log more than this contract reads
+        if y_names is not None:
+            ds = ds.contract_view(y_names, f"data set {name!r}")
         part = ds.select_state(contract.x_names)
         pset = contract.predict_set(part.Y, calibrated=calibrated)
         rep = conformance(pset, part.X, transform=transform)

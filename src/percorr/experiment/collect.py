@@ -29,7 +29,7 @@ requested number of pairs. Example::
 
     >>> ds = collect_pairs(200, weathers=("CW05",), tracks=("T3",))  # doctest: +SKIP
     >>> ds.Y.shape, ds.X.shape, ds.e_names[-1]                      # doctest: +SKIP
-    ((200, 3), (200, 7), 'track_id')
+    ((200, 13), (200, 7), 'track_id')
 """
 
 from __future__ import annotations
@@ -381,12 +381,14 @@ def collect_run(
     progress: bool = True,
     config: CollectConfig = CollectConfig(),
     lane_filter: bool = False,
-    confidence: bool = False,
+    confidence: bool = True,
 ) -> Collection:
     """Run the collection and return D with per-pair labels (see the module docstring).
 
-    With ``confidence`` D's observation columns also hold what h computed about each frame
-    (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`), for contracts that read them.
+    With ``confidence`` (the default) D's observation columns also hold what h computed about
+    each frame (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`), which the shipped
+    default contract reads; without it, ``y`` alone (the D the ``bnn`` and ``paper_bnn``
+    contracts were fitted on, byte for byte).
 
     With ``lane_filter`` h's outputs pass through the lane filter
     (:class:`~percorr.experiment.perceived.FilteredObserver`, fed the controls actually
@@ -536,9 +538,10 @@ def collect_pairs(
     progress: bool = True,
     config: CollectConfig = CollectConfig(),
     lane_filter: bool = False,
-    confidence: bool = False,
+    confidence: bool = True,
 ) -> PairDataset:
-    """D alone (see :func:`collect_run`): ``Y (n, 3)``, ``X (n, 7)``, ``E (n, 15)`` and ``info``."""
+    """D alone (see :func:`collect_run`): ``Y (n, 13)`` (``(n, 3)`` without ``confidence``),
+    ``X (n, 7)``, ``E (n, 15)`` and ``info``."""
     return collect_run(
         n_pairs, weathers, tracks, seed, progress, config, lane_filter, confidence
     ).dataset

@@ -70,9 +70,11 @@ def development_grid(weathers: Sequence[str] = DEVELOPMENT_WEATHERS) -> list[Sce
 
 def corrector_label(choice: str, monitor: bool = False, contract: str | None = None) -> str:
     """Folder name under ``evaluate/``: ``corrected-<choice>[-monitor][-<contract stem>]``
-    (no contract suffix for the shipped default)."""
+    (no contract suffix for the shipped default, asked for as ``default`` or by its name)."""
+    from percorr.contracts.shipped import is_default_contract
+
     label = f"corrected-{choice}" + ("-monitor" if monitor else "")
-    if contract not in (None, "default"):
+    if not is_default_contract(contract):
         label += f"-{Path(str(contract)).stem}"
     return label
 

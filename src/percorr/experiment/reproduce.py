@@ -29,9 +29,9 @@ __all__ = [
 ]
 
 # The contracts whose corrected runs ``reproduce`` reports: the shipped default first (its tables
-# are Tables I-II), then the paper-preset BNN fitted the same way, then the contract that reads
-# h's confidence columns, calibrated over episodes.
-REPRODUCE_CONTRACTS = ("default", "paper_bnn", "confidence")
+# are Tables I-II; the CQR that reads h's confidence columns, calibrated over episodes), then the
+# BNN over y alone that was the default before it, then the paper-preset BNN fitted the same way.
+REPRODUCE_CONTRACTS = ("default", "bnn", "paper_bnn")
 # Seeds of the runs with h and with h corrected (the headlines are means over them).
 SEEDS = 5
 

@@ -142,8 +142,11 @@ def conformance_stage(
 
 
 def corrected_label(contract: str) -> str:
-    """Folder name of a corrected run: ``corrected`` for the default contract."""
-    return "corrected" if contract == DEFAULT_CONTRACT else f"corrected-{Path(contract).stem}"
+    """Folder name of a corrected run: ``corrected`` for the default contract (asked for as
+    ``default`` or by its own name), ``corrected-<stem>`` for any other."""
+    from percorr.contracts.shipped import is_default_contract
+
+    return "corrected" if is_default_contract(contract) else f"corrected-{Path(contract).stem}"
 
 
 def run_observer(

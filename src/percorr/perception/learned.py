@@ -352,7 +352,7 @@ class LearnedObserver:
 
     @property
     def confidence(self) -> FloatArray:
-        """``(B, 8)`` :func:`confidence_features` of the last step's frames."""
+        """``(B, 10)`` :func:`confidence_features` of the last step's frames."""
         if self.last_result is None:
             return np.zeros((0, len(CONFIDENCE_COLUMNS)))
         res = self.last_result

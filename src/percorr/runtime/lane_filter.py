@@ -40,7 +40,7 @@ import numpy as np
 
 from percorr.errors import ConfigError
 from percorr.runtime.motion import ChassisModel, ChassisTracker, MotionBounds, lane_step
-from percorr.types import Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
+from percorr.types import CONFIDENCE_PREFIX, Y_D_L, Y_THETA, BoolArray, FloatArray, IntArray
 
 __all__ = ["FILTERED_Y_COLUMNS", "LaneFilter", "LaneFilterConfig", "uses_lane_filter"]
 
@@ -52,8 +52,9 @@ FILTERED_Y_COLUMNS: Final = ("yf_theta", "yf_d_L", "y_d_F", "yf_sd_d_L", "yf_noi
 
 
 def uses_lane_filter(y_names: Sequence[str]) -> bool:
-    """Whether a contract with observation columns ``y_names`` expects the filtered pipeline."""
-    names = tuple(y_names)
+    """Whether a contract with observation columns ``y_names`` expects the filtered pipeline
+    (h's confidence columns, ``c_*``, may follow either pipeline's columns)."""
+    names = tuple(n for n in y_names if not n.startswith(CONFIDENCE_PREFIX))
     if names == FILTERED_Y_COLUMNS:
         return True
     if any(n.startswith("yf_") for n in names):

@@ -217,7 +217,7 @@ def run_diagnosis(
     else:
         # The documented split of D; the diagnosis measures on the validation part, so the
         # held-out test part stays untouched for the comparison that picks the shipped contract.
-        ds = load_dataset(data).select_state(STATE_COLUMNS)
+        ds = load_dataset(data).observation_only().select_state(STATE_COLUMNS)
         parts = split_dataset(ds, D_SPLIT, seed)
         train, cal, test = parts.train, parts.cal, parts.val
         where = (

@@ -125,7 +125,7 @@ def run_acc_comparison(
     is saved there as ``<method>_<preset>.pt``. ``overrides`` (e.g. ``{"epochs": 3}``) apply to
     every estimator: for smoke tests only."""
     torch.set_num_threads(1)
-    ds = load_dataset(data).select_state(STATE_COLUMNS)
+    ds = load_dataset(data).observation_only().select_state(STATE_COLUMNS)
     parts = split_dataset(ds, split, seed)
     rows: list[dict[str, Any]] = []
     for name, method, preset in plan:

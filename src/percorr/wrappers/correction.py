@@ -2,7 +2,10 @@
 agent.
 
 The wrapped environment observes a dictionary with the perception output under ``y_key``
-(``(dy,)``, what the contract reads) and the odometry speed under ``speed_key``. Every
+and the odometry speed under ``speed_key``; the contract reads ``y_key``'s entry followed by
+those of ``extra_keys`` (for the shipped default: ``extra_keys=("confidence",)``, h's confidence
+columns from :class:`~percorr.wrappers.perception.PerceptionWrapper` with ``confidence=True``;
+a contract over ``y`` alone needs none). Every
 observation passes through a :class:`~percorr.runtime.pipeline.CorrectionPipeline`: the agent
 sees ``h*(x_hat)`` in place of ``y`` (the contract's set, the corrector's choice and the
 monitor's flags go to ``info["correction"]``), and every action is fed back to the pipeline as
@@ -16,7 +19,7 @@ must not read it). For percorr's ACC state, :class:`AccKnownState` builds it.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -41,6 +44,8 @@ class CorrectionWrapper(gym.Wrapper[dict[str, Any], Any, dict[str, Any], Any]):
             ``None`` when the contract predicts the whole state.
         y_key: the perception output's key; ``speed_key``: the odometry speed's key (needed
             with a monitor; ``None`` without one).
+        extra_keys: entries appended to ``y_key``'s, in order, to make what the contract
+            reads; the agent sees only the corrected ``y_key``.
         controls: ``action -> (3,)`` the applied controls the monitor replays (default: the
             action itself, CARLA's throttle, brake, steer).
     """
@@ -54,16 +59,30 @@ class CorrectionWrapper(gym.Wrapper[dict[str, Any], Any, dict[str, Any], Any]):
         y_key: str = "y",
         speed_key: str | None = "speed",
         controls: Callable[[Any], FloatArray] | None = None,
+        extra_keys: Sequence[str] = (),
     ) -> None:
         super().__init__(env)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Dict) or y_key not in space.spaces:
             raise ConfigError(f"the environment must observe a dictionary with a {y_key!r} entry")
+        missing = [k for k in extra_keys if k not in space.spaces]
+        if missing:
+            raise ConfigError(f"the environment observes no {missing} (extra_keys)")
+        width = sum(int(np.prod(space[k].shape or (1,))) for k in (y_key, *extra_keys))
+        names = tuple(getattr(pipeline.contract, "y_names", ()))
+        if names and width != len(names):
+            raise ConfigError(
+                f"the contract reads {len(names)} columns {list(names)}, the observation gives "
+                f"{width} ({y_key!r}" + "".join(f" + {k!r}" for k in extra_keys) + "); "
+                "the shipped default reads h's confidence too: PerceptionWrapper(..., "
+                "confidence=True) and extra_keys=('confidence',)"
+            )
         if pipeline.monitor is not None and (speed_key is None or speed_key not in space.spaces):
             raise ConfigError("a pipeline with a monitor needs the odometry speed (speed_key)")
         self.pipeline = pipeline
         self.context = context
         self.y_key = y_key
+        self.extra_keys = tuple(extra_keys)
         self.speed_key = speed_key
         self.controls = controls
 
@@ -75,7 +94,13 @@ class CorrectionWrapper(gym.Wrapper[dict[str, Any], Any, dict[str, Any], Any]):
     def _correct(
         self, observation: dict[str, Any], info: dict[str, Any]
     ) -> tuple[dict[str, Any], dict[str, Any]]:
-        y = np.asarray(observation[self.y_key], dtype=np.float64).reshape(1, -1)
+        y = np.concatenate(
+            [
+                np.asarray(observation[k], dtype=np.float64).ravel()
+                for k in (self.y_key, *self.extra_keys)
+            ]
+        ).reshape(1, -1)
+        width = int(np.asarray(observation[self.y_key]).size)
         ctx = None
         if self.context is not None:
             ctx = np.asarray(self.context(observation, info), dtype=np.float64).reshape(1, -1)
@@ -84,11 +109,11 @@ class CorrectionWrapper(gym.Wrapper[dict[str, Any], Any, dict[str, Any], Any]):
         space = self.observation_space
         assert isinstance(space, gym.spaces.Dict)
         dtype = space[self.y_key].dtype
-        out[self.y_key] = np.asarray(step.y_hat[0, : y.shape[1]], dtype=dtype)
+        out[self.y_key] = np.asarray(step.y_hat[0, :width], dtype=dtype)
         used = step.correction.set
         assert used is not None
         record: dict[str, Any] = {
-            "y": y[0],
+            "y": y[0, :width],
             "x_hat": step.correction.x_hat[0],
             "set_lower": used.lower[0],
             "set_upper": used.upper[0],
