@@ -44,7 +44,7 @@ def collect(
         help="Also log what h knows about each frame as y columns: c_lane_mass, "
         "c_lane_points, c_lane_both, c_lane_residual, c_det_conf, c_img_brightness, "
         "c_img_contrast, c_img_edges, c_lead_frames, c_lead_last (the default contract reads "
-        "them; --no-confidence: y alone, the D of the bnn and paper_bnn contracts).",
+        "them; --no-confidence: y alone, as the bnn and paper_bnn contracts read).",
     ),
 ) -> None:
     """Collect the data set D of a contract (Parquet).

@@ -387,8 +387,8 @@ def collect_run(
 
     With ``confidence`` (the default) D's observation columns also hold what h computed about
     each frame (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`), which the shipped
-    default contract reads; without it, ``y`` alone (the D the ``bnn`` and ``paper_bnn``
-    contracts were fitted on, byte for byte).
+    default contract reads; without it, ``y`` alone, what the collection gave before they were
+    logged by default (the same bytes).
 
     With ``lane_filter`` h's outputs pass through the lane filter
     (:class:`~percorr.experiment.perceived.FilteredObserver`, fed the controls actually
