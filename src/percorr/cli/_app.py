@@ -130,7 +130,7 @@ def contract_option() -> Any:
     return typer.Option(
         "",
         help="Corrected observer: a contract file (.pt) or a shipped name "
-        "(default, paper_bnn). Default: the shipped default contract.",
+        "(default, bnn, paper_bnn). Default: the shipped default contract.",
     )
 
 
