@@ -175,3 +175,15 @@ def test_transform_survives_the_file_and_old_files_read_as_identity(data, tmp_pa
     torch.save({**blob, "meta": json.dumps(meta)}, tmp_path / "bad.pt")
     with pytest.raises(ConfigError, match="speed"):
         load_contract(tmp_path / "bad.pt")
+
+
+def test_the_caps_vector_is_a_fresh_copy_each_time() -> None:
+    """``target_caps_vector`` hands out a copy of the cached vector: writing into it changes
+    neither the next call nor how sets are opened."""
+    tf = ContractTransform(target_caps=(("d_F", 100.0),))
+    v = tf.target_caps_vector(("theta", "d_F"))
+    assert v.tolist() == [np.inf, 100.0]
+    v[1] = 1.0
+    assert tf.target_caps_vector(("theta", "d_F")).tolist() == [np.inf, 100.0]
+    up = tf.open_upper(np.array([[0.1, 150.0], [0.2, 50.0]]), ("theta", "d_F"))
+    assert up.tolist() == [[0.1, tf.sentinel], [0.2, 50.0]]

@@ -218,3 +218,20 @@ def test_riskiest_point_reaches_the_largest_risk_of_the_box(batch) -> None:
         )
         best = j(corners).max()
         assert j(point[idx]) == pytest.approx(best, rel=1e-12)
+
+
+def test_last_axis_max_is_numpys_max_to_the_bit() -> None:
+    """The column-wise maximum J uses for a few columns gives ``a.max(axis=-1)`` bit for bit,
+    infinities, NaN and signed zeros included, for every shape (one state, no rows, many
+    columns)."""
+    from percorr.runtime.risk import _last_axis_max
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(4, 5, 3))
+    a[0, 0, 1] = np.inf
+    a[1, 1, :] = -0.0
+    a[1, 2, 0], a[1, 2, 1] = 0.0, -0.0
+    a[2, 2, 2] = np.nan
+    for x in (a, a[0, 0], a[:0], rng.normal(size=(6, 12)), rng.normal(size=(6, 1)), a[..., :2]):
+        got, want = _last_axis_max(x), np.asarray(x.max(axis=-1))
+        assert got.shape == want.shape and got.tobytes() == want.tobytes()

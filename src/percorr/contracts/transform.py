@@ -39,6 +39,7 @@ a share of the values sits exactly at the column's maximum, far above all the ot
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -265,8 +266,7 @@ class ContractTransform:
     # -- target side -----------------------------------------------------------------------
     def target_caps_vector(self, x_names: Sequence[str]) -> FloatArray:
         """``(dx,)`` cap per state column (``+inf`` for uncapped columns)."""
-        caps = dict(self.target_caps)
-        return np.array([caps.get(n, np.inf) for n in x_names], dtype=np.float64)
+        return _caps_vector(self.target_caps, tuple(x_names)).copy()
 
     def target(self, X: FloatArray, x_names: Sequence[str]) -> FloatArray:
         """``(n, dx)`` true states -> the capped learning target (same shape)."""
@@ -282,5 +282,16 @@ class ContractTransform:
         """
         if not self.target_caps:
             return upper
-        caps = self.target_caps_vector(x_names)
+        caps = _caps_vector(self.target_caps, tuple(x_names))
         return np.asarray(np.where(upper >= caps, np.maximum(upper, self.sentinel), upper))
+
+
+@functools.lru_cache(maxsize=64)
+def _caps_vector(
+    target_caps: tuple[tuple[str, float], ...], x_names: tuple[str, ...]
+) -> FloatArray:
+    """``(dx,)`` cap per state column, read-only (shared by every call with these columns)."""
+    caps = dict(target_caps)
+    out = np.array([caps.get(n, np.inf) for n in x_names], dtype=np.float64)
+    out.flags.writeable = False
+    return out

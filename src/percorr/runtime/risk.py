@@ -156,7 +156,7 @@ class RiskFunction:
         dist = np.minimum(xa - self._lo, self._hi - xa)
         term = np.full(dist.shape, np.inf)
         np.divide(self._w, dist, out=term, where=dist > 0)
-        return np.asarray(term.max(axis=-1))
+        return _last_axis_max(term)
 
     def riskiest_point(
         self, lower: FloatArray, upper: FloatArray, centre: FloatArray | None = None
@@ -197,6 +197,18 @@ class RiskFunction:
         flat[rows, picked] = ends[rows, picked]  # flat is a view of sub (a fresh copy)
         out[..., act] = sub
         return out
+
+
+def _last_axis_max(a: np.ndarray) -> FloatArray:
+    """``a.max(axis=-1)`` to the bit (a maximum is exact in any order); for a few columns as
+    column-wise maxima, which numpy runs faster than a reduction over a short last axis."""
+    n = a.shape[-1]
+    if a.ndim < 2 or not 2 <= n <= 8:
+        return np.asarray(a.max(axis=-1))
+    out = np.maximum(a[..., 0], a[..., 1])
+    for k in range(2, n):
+        np.maximum(out, a[..., k], out=out)
+    return out
 
 
 def _as_index(idx: np.ndarray) -> np.ndarray | slice:

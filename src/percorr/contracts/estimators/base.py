@@ -391,7 +391,7 @@ class PPCEstimator(ABC):
             upper=self.transform.open_upper((hi + q) * sd + mu, self.x_names),
             names=self.x_names,
             scale=sd,
-            quantile=float(np.min(q)),
+            quantile=q if isinstance(q, float) else float(np.min(q)),
             calibrated=bool(calibrated),
         )
 
