@@ -31,9 +31,9 @@ from percorr.control import make_batch_controller
 from percorr.experiment.corrector_runs import BEST_CORRECTOR, BEST_MONITOR
 from percorr.experiment.grid import scenario_grid
 from percorr.experiment.loops import RobustController, RobustStep, make_corrected_loop
+from percorr.experiment.perceived import contract_input
 from percorr.experiment.runner import run_closed_loop
 from percorr.perception import LearnedObserver, load_perception
-from percorr.perception.learned import CONFIDENCE_COLUMNS
 from percorr.runtime.corrector import Contract, RuntimeCorrector
 from percorr.runtime.invariant import GridInvariantSet, load_invariant_set
 from percorr.runtime.motion import ChassisTracker
@@ -58,17 +58,6 @@ def _percentiles(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
 
 
-def _contract_input(contract: Contract, y: np.ndarray, h: LearnedObserver) -> np.ndarray:
-    """What ``contract`` reads for h's ``y``: its y columns, and h's confidence columns of the
-    same frames (``percorr.perception.learned.CONFIDENCE_COLUMNS``) when it reads them."""
-    names = tuple(getattr(contract, "y_names", ()))
-    if not names or names == ("y_theta", "y_d_L", "y_d_F"):
-        return y
-    cols = dict(zip(("y_theta", "y_d_L", "y_d_F"), y.T, strict=True))
-    cols.update(zip(CONFIDENCE_COLUMNS, h.confidence.T, strict=True))
-    return np.column_stack([cols[n] for n in names])
-
-
 @dataclass(frozen=True)
 class _FirstFrames:
     """The 54 grid scenes at their first frame, as h sees them."""
@@ -90,7 +79,8 @@ def _first_frames(contract: Contract) -> _FirstFrames:
     y, _ = h.observe(world, False)
     ctx = np.zeros((world.batch, STATE_DIM))
     ctx[:, V_E], ctx[:, V_F] = world.ego_speed, world.ego_speed
-    return _FirstFrames(scenarios, world, h, y, _contract_input(contract, y, h), ctx)
+    names = tuple(getattr(contract, "y_names", ()))
+    return _FirstFrames(scenarios, world, h, y, contract_input(h, y, names), ctx)
 
 
 def _paper_percentiles(

@@ -28,7 +28,7 @@ from percorr.sim.vehicle import Chassis
 from percorr.sim.world import World, WorldView
 from percorr.types import FloatArray, IntArray
 
-__all__ = ["FilteredObserver", "PerceptionView", "perception_for"]
+__all__ = ["FilteredObserver", "PerceptionView", "contract_input", "perception_for"]
 
 _Y_COLUMNS = ("y_theta", "y_d_L", "y_d_F")  # h's observation as a data set names it
 
@@ -48,6 +48,33 @@ def perception_for(
     return FilteredObserver(h) if wanted else h
 
 
+def contract_input(
+    perception: LearnedObserver | FilteredObserver, y: FloatArray, names: Sequence[str] = ()
+) -> FloatArray:
+    """What a contract reads this step, ``(B, len(names))``: its observation columns ``names``
+    taken from h's ``y`` (``y_theta``, ``y_d_L``, ``y_d_F``), the lane filter's
+    :attr:`FilteredObserver.features` and h's confidence about its frame
+    (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`), as ``perception`` computed them
+    for ``y``. Without ``names``: ``y`` itself, or with the lane filter its features."""
+    if not names:
+        return perception.features if isinstance(perception, FilteredObserver) else y
+    columns: dict[str, FloatArray] = dict(zip(_Y_COLUMNS, y.T, strict=True))
+    if isinstance(perception, FilteredObserver):
+        columns.update(zip(FILTERED_Y_COLUMNS, perception.features.T, strict=True))
+        learned = perception.perception
+    else:
+        learned = perception
+    if any(n in CONFIDENCE_COLUMNS for n in names):
+        columns.update(zip(CONFIDENCE_COLUMNS, learned.confidence.T, strict=True))
+    missing = [n for n in names if n not in columns]
+    if missing:
+        raise ConfigError(
+            f"the contract reads {missing}, which this perception does not compute "
+            f"(it gives {sorted(columns)})"
+        )
+    return np.column_stack([columns[n] for n in names])
+
+
 class PerceptionView:
     """The part of an observer built on h that talks to its ``perception`` (h, or h followed by
     the lane filter): what the contract reads, the applied controls passed on, and what the
@@ -56,29 +83,8 @@ class PerceptionView:
     perception: LearnedObserver | FilteredObserver
 
     def contract_input(self, y: FloatArray, names: Sequence[str] = ()) -> FloatArray:
-        """What the contract reads this step, ``(B, len(names))``: its observation columns
-        ``names`` taken from h's ``y`` (``y_theta``, ``y_d_L``, ``y_d_F``), the lane filter's
-        :attr:`FilteredObserver.features` and h's confidence about its frame
-        (:data:`~percorr.perception.learned.CONFIDENCE_COLUMNS`). Without ``names``: ``y``
-        itself, or with the lane filter its features."""
-        if not names:
-            perception = self.perception
-            return perception.features if isinstance(perception, FilteredObserver) else y
-        columns: dict[str, FloatArray] = dict(zip(_Y_COLUMNS, y.T, strict=True))
-        if isinstance(self.perception, FilteredObserver):
-            columns.update(zip(FILTERED_Y_COLUMNS, self.perception.features.T, strict=True))
-            learned = self.perception.perception
-        else:
-            learned = self.perception
-        if any(n in CONFIDENCE_COLUMNS for n in names):
-            columns.update(zip(CONFIDENCE_COLUMNS, learned.confidence.T, strict=True))
-        missing = [n for n in names if n not in columns]
-        if missing:
-            raise ConfigError(
-                f"the contract reads {missing}, which this perception does not compute "
-                f"(it gives {sorted(columns)})"
-            )
-        return np.column_stack([columns[n] for n in names])
+        """What the contract reads this step (:func:`contract_input`)."""
+        return contract_input(self.perception, y, names)
 
     def forward_control(self, u: FloatArray, memory: ControllerMemory, dt: float) -> None:
         """Pass the applied controls on to the lane filter, if there is one."""
